@@ -1,0 +1,348 @@
+"""The closed loop of one control period, composed from the blocks into one CasADi function.
+
+Timing of one step k (the same for every design, documented once here):
+  1. measure: the controller sees what the sensors reported at the end of step k-1 (measured
+     wheel speeds = last encoder increment / dT, odometry pose; for Ackermann the true pose and
+     speed, as the seed's car has no encoders);
+  2. compute: reference generator, outer controller (polar, or an external command such as the
+     MPC's), (v, omega) -> wheel split, inner PID loops; commands are saturated;
+  3. hold the commands over [t_k, t_k + dT] and integrate the plant (seed Euler or RK4);
+  4. the encoders read the new state, odometry integrates the increments;
+  5. log every signal: row k+1 = the state after step k with the commands applied during it.
+
+The step is ``step(z, ext) -> (z_next, log)`` with the whole state z flat; the simulator runs it
+with ``mapaccum`` so that no Python sits in the loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from toolbox.controllers.pid import PID, PIDGains
+from toolbox.controllers.polar import PolarController, PolarGains
+from toolbox.controllers.trajectory import Path, StraightLine
+from toolbox.errors import SimulationError
+from toolbox.integrators import (
+    rk4_ackermann_step,
+    rk4_diffdrive_step,
+    seed_ackermann_step,
+    seed_diffdrive_step,
+    wheel_speeds,
+)
+from toolbox.params import Robot
+from toolbox.references import (
+    BodySpeedReference,
+    CarSpeedReference,
+    LineReference,
+    PathReference,
+    PointReference,
+    Reference,
+    WheelSpeedReference,
+    ramp_fraction,
+)
+from toolbox.sensors import EncoderMode, Encoders, Odometry
+from toolbox.symbolic import is_unbounded, saturate
+from toolbox.symparams import ParamPack
+
+Integrator = Literal["seed", "rk4"]
+
+DIFF_PLANT = ("x", "y", "theta", "v", "omega", "phi_left", "phi_right")
+ACK_PLANT = ("x", "y", "theta", "v", "omega")
+
+UNITS = {
+    "t": "s", "x": "m", "y": "m", "theta": "rad", "v": "m/s", "omega": "rad/s",
+    "phi_left": "rad", "phi_right": "rad", "x_odo": "m", "y_odo": "m", "theta_odo": "rad",
+    "v_left_meas": "m/s", "v_right_meas": "m/s", "v_left_true": "m/s", "v_right_true": "m/s",
+    "v_odo": "m/s", "omega_odo": "rad/s",
+    "tau_left": "N m", "tau_right": "N m", "tau": "N m", "steering": "rad",
+    "sat_left": "1", "sat_right": "1", "sat": "1", "sat_v": "1", "sat_w": "1",
+    "v_ref": "m/s", "omega_ref": "rad/s", "steering_ref": "rad",
+    "v_left_ref": "m/s", "v_right_ref": "m/s", "x_ref": "m", "y_ref": "m",
+    "heading_error": "rad", "distance": "m", "direction": "1",
+}
+
+
+@dataclass(frozen=True)
+class ExternalCommand:
+    """The loop takes its commands from outside (e.g. an MPC), held between samples.
+
+    ``names`` are the command names, ``limits`` their symmetric saturation (inf: none).
+    """
+
+    names: tuple[str, ...]
+    limits: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """Everything one simulation needs, already validated; build the step with ``.function``."""
+
+    robot: Robot
+    dt: float
+    reference: Reference
+    integrator: Integrator = "rk4"
+    substeps: int = 4
+    encoder_mode: EncoderMode = "counter"
+    seed_normalize: bool = False
+    polar: PolarGains | None = None
+    wheel_pid: PIDGains | None = None
+    speed_pid: PIDGains | None = None
+    external: ExternalCommand | None = None
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and math.isfinite(self.dt)):
+            raise SimulationError(f"dt must be finite and > 0, got {self.dt!r}")
+        if self.substeps < 1:
+            raise SimulationError(f"substeps must be >= 1, got {self.substeps!r}")
+
+    @property
+    def kind(self) -> str:
+        return self.robot.kind
+
+    # ---- layout of the flat state ------------------------------------------------------
+    @cached_property
+    def _parts(self) -> list[tuple[str, tuple[str, ...], np.ndarray]]:
+        x0, y0, th0 = self.start
+        parts: list[tuple[str, tuple[str, ...], np.ndarray]] = [("k", ("k",), np.zeros(1))]
+        if self.kind == "diffdrive":
+            parts.append(("plant", DIFF_PLANT, np.array([x0, y0, th0, 0, 0, 0, 0.0])))
+            enc = self._encoders
+            parts.append(("enc", enc.state_names, enc.initial_state()))
+            odo = self._odometry
+            parts.append(("odo", odo.state_names, odo.initial_state(self.start)))
+        else:
+            parts.append(("plant", ACK_PLANT, np.array([x0, y0, th0, 0, 0.0])))
+        traj = self._trajectory
+        if traj is not None:
+            parts.append(("traj", traj.state_names, traj.initial_state()))
+        if self.polar is not None and self.external is None:
+            parts.append(("polar", ("direction",), np.array([1.0])))
+        if self.external is None:
+            if self.kind == "diffdrive":
+                parts.append(("pid_l", ("pid_l_i", "pid_l_e", "pid_l_sat"), np.zeros(3)))
+                parts.append(("pid_r", ("pid_r_i", "pid_r_e", "pid_r_sat"), np.zeros(3)))
+            else:
+                parts.append(("pid", ("pid_i", "pid_e", "pid_sat"), np.zeros(3)))
+        return parts
+
+    @cached_property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(n for _, names, _ in self._parts for n in names)
+
+    @cached_property
+    def slices(self) -> dict[str, slice]:
+        out, i = {}, 0
+        for key, names, _ in self._parts:
+            out[key] = slice(i, i + len(names))
+            i += len(names)
+        return out
+
+    def initial_state(self) -> np.ndarray:
+        return np.concatenate([init for _, _, init in self._parts]).astype(float)
+
+    @property
+    def n_external(self) -> int:
+        return 0 if self.external is None else len(self.external.names)
+
+    # ---- blocks ---------------------------------------------------------------------------
+    @cached_property
+    def _encoders(self) -> Encoders:
+        return Encoders(self.encoder_mode, self.robot.true, self.dt)
+
+    @cached_property
+    def _odometry(self) -> Odometry:
+        return Odometry(self.robot.nominal, self.dt, self.seed_normalize)
+
+    @cached_property
+    def _trajectory(self) -> StraightLine | Path | None:
+        return _trajectory_of(self.reference, self.reference, self.start, self.dt)
+
+    def _plant_step(self, x, u, p, dt):
+        if self.kind == "diffdrive":
+            if self.integrator == "seed":
+                return seed_diffdrive_step(x, u, p, dt)
+            return rk4_diffdrive_step(x, u, p, dt, self.substeps)
+        if self.integrator == "seed":
+            return seed_ackermann_step(x, u, p, dt)
+        return rk4_ackermann_step(x, u, p, dt, self.substeps)
+
+    # ---- the step -----------------------------------------------------------------------
+    @cached_property
+    def _built(self) -> tuple[tuple[str, ...], ca.Function, tuple[str, ...], np.ndarray]:
+        return self._build()
+
+    @property
+    def log_names(self) -> tuple[str, ...]:
+        return self._built[0]
+
+    @property
+    def function(self) -> ca.Function:
+        """step(z, ext, p) -> (z_next, log) as one CasADi function."""
+        return self._built[1]
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return self._built[2]
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """The numeric value of the step's input p (every number of the design)."""
+        return self._built[3].copy()
+
+    def _build(self):
+        pack = ParamPack()
+        dt = pack.scalar("dt", self.dt)
+        true = pack.mirror(self.robot.true, "true")
+        nominal = pack.mirror(self.robot.nominal, "nominal")
+        ref = pack.mirror(self.reference, "reference")
+        polar_gains = pack.mirror(self.polar, "polar")
+        wheel_gains = pack.mirror(self.wheel_pid, "wheel_pid")
+        speed_gains = pack.mirror(self.speed_pid, "speed_pid")
+        start = pack.mirror(self.start, "start")
+        limits = pack.mirror(self.external.limits, "external.limits") if self.external else ()
+        ramp = 0.0
+        if getattr(self.reference, "ramp_time", 0.0) > 0:
+            ramp = ref.ramp_time
+
+        n = len(self.state_names)
+        z = ca.SX.sym("z", n)
+        ext = ca.SX.sym("ext", self.n_external)
+        s = self.slices
+        k = z[s["k"]][0]
+        t = k * dt
+        plant = z[s["plant"]]
+        log: dict[str, ca.SX] = {}
+        new: dict[str, ca.SX] = {"k": k + 1}
+
+        encoders = Encoders(self.encoder_mode, true, dt)
+        odometry = Odometry(nominal, dt, self.seed_normalize)
+        trajectory = _trajectory_of(self.reference, ref, start, dt)
+
+        # 1. measure
+        if self.kind == "diffdrive":
+            odo_state = z[s["odo"]]
+            pose = ca.vertcat(odo_state[0], odo_state[1], odo_state[2])
+            meas_l, meas_r = odo_state[3], odo_state[4]
+        else:
+            pose = ca.vertcat(plant[0], plant[1], plant[2])
+            meas_v = plant[3]
+
+        # 2. compute
+        ref = self.reference
+        target = None
+        if trajectory is not None:
+            target, new["traj"], _ = trajectory.step(z[s["traj"]], pose)
+        elif isinstance(self.reference, PointReference):
+            target = ca.vertcat(*ref.target)
+        v_ref = w_ref = None
+        if target is not None:
+            log["x_ref"], log["y_ref"] = target[0], target[1]
+        if self.external is not None:
+            command = _clip_each(ext, limits)
+        else:
+            if target is not None:
+                if self.polar is None:
+                    raise SimulationError("a position reference needs a polar (or MPC) controller")
+                polar = PolarController(polar_gains)
+                out, new["polar"], heading_error, distance = polar.step(z[s["polar"]], target,
+                                                                       pose)
+                v_ref, w_ref = out[0], out[1]
+                log["heading_error"], log["distance"] = heading_error, distance
+                log["direction"] = new["polar"][0]
+            elif isinstance(self.reference, BodySpeedReference):
+                frac = ramp_fraction(t, ramp)
+                v_ref, w_ref = ref.v * frac, ref.omega * frac
+            elif isinstance(self.reference, CarSpeedReference):
+                frac = ramp_fraction(t, ramp)
+                v_ref, w_ref = ref.v * frac, ref.steering
+            if self.kind == "diffdrive":
+                command = self._wheels(z, s, new, log, ref, ramp, t, v_ref, w_ref, meas_l,
+                                       meas_r, wheel_gains, nominal, dt)
+            else:
+                command = self._car(z, s, new, log, v_ref, w_ref, meas_v, speed_gains,
+                                    nominal, dt)
+        if v_ref is not None:
+            log["v_ref"] = v_ref
+            log["omega_ref" if self.kind == "diffdrive" else "steering_ref"] = w_ref
+
+        # 3. integrate
+        plant_next = self._plant_step(plant, command, true, dt)
+        new["plant"] = plant_next
+
+        # 4. sense
+        if self.kind == "diffdrive":
+            inc, new["enc"] = encoders.read(z[s["enc"]], plant_next)
+            new["odo"] = odometry.step(odo_state, inc)
+
+        # 5. log (after-step values first, then what was applied during the step)
+        row: dict[str, ca.SX] = {}
+        plant_names = DIFF_PLANT if self.kind == "diffdrive" else ACK_PLANT
+        for i, name in enumerate(plant_names):
+            row[name] = plant_next[i]
+        if self.kind == "diffdrive":
+            odo_next = new["odo"]
+            for i, name in enumerate(Odometry.state_names):
+                row[name] = odo_next[i]
+            v_odo, w_odo = odometry.body_speeds(odo_next)
+            row["v_odo"], row["omega_odo"] = v_odo, w_odo
+            vl, vr = wheel_speeds(plant_next[3], plant_next[4], true.encoder_wheelbase)
+            row["v_left_true"], row["v_right_true"] = vl, vr
+            row["tau_left"], row["tau_right"] = command[0], command[1]
+        else:
+            row["tau"], row["steering"] = command[0], command[1]
+        row.update(log)
+
+        z_next = ca.vertcat(*[new.get(key, z[s[key]]) for key, _, _ in self._parts])
+        names = ("t", *row.keys())
+        values = ca.vertcat((k + 1) * dt, *row.values())
+        fn = ca.Function("closed_loop_step", [z, ext, pack.vector()], [z_next, values],
+                         ["z", "ext", "p"], ["z_next", "log"])
+        return names, fn, tuple(pack.names), pack.numeric()
+
+    def _wheels(self, z, s, new, log, ref, ramp, t, v_ref, w_ref, meas_l, meas_r, gains,
+                nominal, dt):
+        if gains is None:
+            raise SimulationError("the differential drive needs wheel PID gains")
+        if isinstance(self.reference, WheelSpeedReference):
+            frac = ramp_fraction(t, ramp)
+            ref_l, ref_r = ref.v_left * frac, ref.v_right * frac
+        else:
+            ref_l, ref_r = wheel_speeds(v_ref, w_ref, nominal.encoder_wheelbase)
+        pid = PID(gains, dt)
+        tau_l, new["pid_l"], sat_l = pid.step(z[s["pid_l"]], ref_l, meas_l)
+        tau_r, new["pid_r"], sat_r = pid.step(z[s["pid_r"]], ref_r, meas_r)
+        log["v_left_ref"], log["v_right_ref"] = ref_l, ref_r
+        log["sat_left"], log["sat_right"] = sat_l, sat_r
+        return ca.vertcat(tau_l, tau_r)
+
+    def _car(self, z, s, new, log, v_ref, steering_ref, meas_v, gains, nominal, dt):
+        if gains is None:
+            raise SimulationError("the Ackermann car needs speed PID gains")
+        tau, new["pid"], sat = PID(gains, dt).step(z[s["pid"]], v_ref, meas_v)
+        log["sat"] = sat
+        # the steering stop is physical: the wheel cannot turn further whatever is asked
+        steering, _ = saturate(steering_ref, nominal.steering_limit)
+        return ca.vertcat(tau, steering)
+
+
+def _trajectory_of(kind: Reference, ref, start, dt) -> StraightLine | Path | None:
+    """The generator for ``kind``'s reference, built on ``ref`` (numeric or its mirror)."""
+    if isinstance(kind, LineReference):
+        return StraightLine(start[:2], ref.target, ref.profile, dt)
+    if isinstance(kind, PathReference):
+        return Path(start[:2], ref.points, ref.profile, ref.threshold, dt)
+    return None
+
+
+def _clip_each(values, limits):
+    parts = []
+    for i, lim in enumerate(limits):
+        parts.append(values[i] if is_unbounded(lim) else saturate(values[i], lim)[0])
+    return ca.vertcat(*parts)

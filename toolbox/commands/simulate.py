@@ -1,0 +1,24 @@
+"""``toolbox simulate DESIGN [--csv OUT.csv] [--plot OUT.png]``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("design", help="design file (TOML)")
+    parser.add_argument("--csv", metavar="OUT.csv", help="write every signal as CSV")
+    parser.add_argument("--plot", metavar="OUT.png", help="write the plots (PNG or SVG)")
+    parser.add_argument("--integrator", choices=("seed", "rk4"),
+                        help="override the design's integrator")
+    parser.add_argument("--encoder", choices=("seed", "counter", "ideal"),
+                        help="override the design's encoder mode")
+
+
+def run(args: argparse.Namespace) -> int:
+    from toolbox.run import simulate_design
+
+    result = simulate_design(args.design, integrator=args.integrator, encoder=args.encoder,
+                             csv_path=args.csv, plot_path=args.plot)
+    print(result.summary_text())
+    return 0

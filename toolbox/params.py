@@ -1,0 +1,122 @@
+"""Robot parameters: one frozen, validated set per robot kind, SI units, radians.
+
+Everything else (transfer functions, CasADi dynamics, simulator, reports) derives from these.
+A design holds two sets per robot: ``true`` (the plant) and ``nominal`` (what odometry and the
+controllers believe); they differ where a real robot differs from its drawing, e.g. a loaded wheel.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Literal
+
+from toolbox.errors import ParameterError
+
+RobotKind = Literal["diffdrive", "ackermann"]
+
+
+def _check_positive(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"{name} must be a number, got {value!r}")
+        if not math.isfinite(value) or value <= 0:
+            raise ParameterError(f"{name} must be finite and > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DiffDriveParams:
+    """Two-wheel differential drive, as in the seed's ``TwoWheelsCart2DEncodersOdometry``.
+
+    mass [kg], body_radius [m] (inertia defaults to a cylinder, Iz = M r^2 / 2),
+    lin_friction b [N s/m], ang_friction beta [N m s/rad], traction wheel radii [m],
+    torque_arm [m] (the seed's L in T = L (F_right - F_left); the seed sets it to the distance
+    between the traction wheels, physically the arm is half the track), encoder (measurement)
+    wheel radii [m], encoder_wheelbase B [m], encoder_ticks per revolution.
+    """
+
+    mass: float
+    body_radius: float
+    lin_friction: float
+    ang_friction: float
+    traction_radius_left: float
+    traction_radius_right: float
+    torque_arm: float
+    encoder_radius_left: float
+    encoder_radius_right: float
+    encoder_wheelbase: float
+    encoder_ticks: int
+    inertia: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_positive(self, tuple(f.name for f in fields(self) if f.name != "inertia"))
+        if self.inertia is not None:
+            _check_positive(self, ("inertia",))
+        if isinstance(self.encoder_ticks, bool) or not isinstance(self.encoder_ticks, int):
+            raise ParameterError(
+                f"encoder_ticks must be a whole number, got {self.encoder_ticks!r}")
+
+    @property
+    def iz(self) -> float:
+        """Yaw moment of inertia [kg m^2]; the seed's cylinder 0.5 M r^2 unless given."""
+        if self.inertia is not None:
+            return self.inertia
+        return 0.5 * self.mass * self.body_radius * self.body_radius
+
+    @property
+    def encoder_resolution(self) -> float:
+        """Smallest measurable wheel-angle change epsilon [rad]."""
+        return 2 * math.pi / self.encoder_ticks
+
+    def with_values(self, **changes: float) -> DiffDriveParams:
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class AckermannParams:
+    """Car-like vehicle, as in the seed's ``AckermannSteering``.
+
+    mass [kg], lin_friction b [N s/m], traction_radius [m], wheelbase L [m] (axle distance, the
+    seed's ``lateral_wheelbase``), steering_limit [rad] (physical stop of the virtual centre wheel).
+    """
+
+    mass: float
+    lin_friction: float
+    traction_radius: float
+    wheelbase: float
+    steering_limit: float = math.pi / 4
+
+    def __post_init__(self) -> None:
+        _check_positive(self, tuple(f.name for f in fields(self)))
+        if self.steering_limit >= math.pi / 2:
+            raise ParameterError(
+                f"steering_limit must be below pi/2 rad (90 deg), got {self.steering_limit!r}"
+            )
+
+    def with_values(self, **changes: float) -> AckermannParams:
+        return replace(self, **changes)
+
+
+RobotParams = DiffDriveParams | AckermannParams
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot as designed (``nominal``) and as built (``true``); both of one kind."""
+
+    nominal: RobotParams
+    true: RobotParams
+
+    def __post_init__(self) -> None:
+        if type(self.nominal) is not type(self.true):
+            raise ParameterError("nominal and true parameters must be of the same robot kind")
+
+    @property
+    def kind(self) -> RobotKind:
+        return "diffdrive" if isinstance(self.nominal, DiffDriveParams) else "ackermann"
+
+    @classmethod
+    def ideal(cls, params: RobotParams) -> Robot:
+        """A robot built exactly as designed."""
+        return cls(nominal=params, true=params)

@@ -1,0 +1,140 @@
+"""Fixed-step closed-loop simulation of a ``ClosedLoop``.
+
+The compiled step runs in CasADi's virtual machine over chunks of steps (``mapaccum``); Python
+only joins the chunks, so logging every signal costs nothing per step. Where a controller lives
+in Python (``ExternalController``, e.g. the MPC), it is called once per its own period and its
+command is held while the compiled loop runs the steps in between.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import casadi as ca
+import numpy as np
+
+from toolbox.closedloop import UNITS, ClosedLoop
+from toolbox.errors import SimulationError
+from toolbox.results import RunStatus, SimulationResult
+
+DIVERGENCE_LIMIT = 1e6  # any state beyond this magnitude counts as diverged
+DEFAULT_CHUNK = 2000
+
+
+class ExternalController(Protocol):
+    """A controller called from Python every ``period_steps`` control periods."""
+
+    period_steps: int
+
+    def initial_state(self) -> Any: ...
+
+    def command(
+        self, state: Any, t: float, observation: dict[str, float]
+    ) -> tuple[np.ndarray, Any, dict[str, Any]]:
+        """(command held until the next call, new controller state, info to log)."""
+        ...
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Number of steps in ``duration`` [s]; it must be a whole multiple of ``dt`` [s]."""
+    if not (duration > 0 and math.isfinite(duration)):
+        raise SimulationError(f"duration must be finite and > 0, got {duration!r}")
+    n = round(duration / dt)
+    if n < 1 or abs(n * dt - duration) > 1e-9 * max(1.0, duration):
+        raise SimulationError(f"duration {duration!r} s is not a whole multiple of dt {dt!r} s")
+    return n
+
+
+def simulate(
+    loop: ClosedLoop,
+    duration: float,
+    *,
+    controller: ExternalController | None = None,
+    progress: Callable[[float], None] | None = None,
+    meta: dict[str, Any] | None = None,
+) -> SimulationResult:
+    """Run ``loop`` for ``duration`` [s] from its initial state; never raises on divergence.
+
+    A run whose state becomes non-finite or exceeds ``DIVERGENCE_LIMIT`` stops there; the result
+    keeps the rows before it and its status says when and why.
+    """
+    n_steps = steps_for(duration, loop.dt)
+    if (controller is None) != (loop.external is None):
+        raise SimulationError("an external controller is needed exactly when the loop takes "
+                              "external commands")
+    step = loop.function
+    chunk = controller.period_steps if controller is not None else min(n_steps, DEFAULT_CHUNK)
+    if chunk < 1:
+        raise SimulationError(f"controller period must be >= 1 step, got {chunk}")
+    runners: dict[int, ca.Function] = {}
+    z = loop.initial_state()
+    n_log = step.size1_out(1)
+    logs = np.full((n_steps + 1, n_log), np.nan)
+    names = loop.log_names
+    logs[0, :] = _initial_row(loop, names, z)
+    ext = np.zeros(loop.n_external)
+    params = loop.parameters
+    c_state = controller.initial_state() if controller is not None else None
+    infos: list[dict[str, Any]] = []
+    done = 0
+    status = RunStatus("completed", f"completed {duration:g} s", n_steps * loop.dt, n_steps)
+    while done < n_steps:
+        m = min(chunk, n_steps - done)
+        if controller is not None:
+            observation = dict(zip(loop.state_names, z.tolist(), strict=True))
+            ext, c_state, info = controller.command(c_state, done * loop.dt, observation)
+            ext = np.asarray(ext, dtype=float).reshape(-1)
+            infos.append({"t": done * loop.dt, **info})
+        runner = runners.get(m)
+        if runner is None:
+            runner = runners[m] = step.mapaccum("run", m)
+        z_all, log = runner(z, ext, params)
+        z_all = np.asarray(z_all)
+        log = np.asarray(log).T
+        bad = _first_bad(z_all)
+        if bad is not None:
+            logs[done + 1: done + 1 + bad] = log[:bad]
+            k = done + bad + 1
+            finite = bool(np.all(np.isfinite(z_all[:, bad])))
+            reason = "diverged" if finite else "non_finite"
+            what = "a state exceeded 1e6" if finite else "a state became NaN or infinite"
+            status = RunStatus(reason, f"stopped at t = {k * loop.dt:g} s (step {k}): {what}",
+                               k * loop.dt, k)
+            logs = logs[: done + 1 + bad]
+            break
+        logs[done + 1: done + 1 + m] = log
+        z = z_all[:, -1]
+        done += m
+        if progress is not None:
+            progress(done / n_steps)
+    units = {name: UNITS.get(name, "") for name in names}
+    info_meta = dict(meta or {})
+    if controller is not None:
+        info_meta["controller_log"] = infos
+    return SimulationResult(names, units, logs, status, info_meta)
+
+
+def _first_bad(z_all: np.ndarray) -> int | None:
+    ok = np.all(np.isfinite(z_all), axis=0) & np.all(np.abs(z_all) <= DIVERGENCE_LIMIT, axis=0)
+    if ok.all():
+        return None
+    return int(np.argmin(ok))
+
+
+def _initial_row(loop: ClosedLoop, names: tuple[str, ...], z0: np.ndarray) -> np.ndarray:
+    """Row 0: the initial state where a signal is a state; NaN for commands and references."""
+    state = dict(zip(loop.state_names, z0.tolist(), strict=True))
+    plant = {n: state[n] for n in ("x", "y", "theta", "v", "omega") if n in state}
+    row = np.full(len(names), np.nan)
+    for i, name in enumerate(names):
+        if name == "t":
+            row[i] = 0.0
+        elif name in plant:
+            row[i] = plant[name]
+        elif name in state:
+            row[i] = state[name]
+        elif name in ("v_odo", "omega_odo", "v_left_true", "v_right_true"):
+            row[i] = 0.0
+    return row
