@@ -187,6 +187,11 @@ class ClosedLoop:
         """step(z, ext, p) -> (z_next, log) as one CasADi function."""
         return self._built[1]
 
+    @cached_property
+    def runners(self) -> dict:
+        """Compiled multi-step runners by chunk length (filled by the simulator)."""
+        return {}
+
     @property
     def parameter_names(self) -> tuple[str, ...]:
         return self._built[2]

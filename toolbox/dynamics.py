@@ -119,6 +119,6 @@ def linearize(
     x = ca.SX.sym("x", f.size1_in(0))
     u = ca.SX.sym("u", f.size1_in(1))
     xdot = f(x, u, pvec)
-    jac = ca.Function("jac", [x, u], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
+    jac = ca.Function("linearization", [x, u], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
     a, b = jac(x0, u0)
     return np.array(a), np.array(b)

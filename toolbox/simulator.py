@@ -20,7 +20,49 @@ from toolbox.errors import SimulationError
 from toolbox.results import RunStatus, SimulationResult
 
 DIVERGENCE_LIMIT = 1e6  # any state beyond this magnitude counts as diverged
-DEFAULT_CHUNK = 2000
+# mapaccum's construction time grows faster than linearly with its length; 500 steps keep it
+# at a few ms while the per-call overhead stays negligible
+DEFAULT_CHUNK = 500
+
+
+class ChunkRunner:
+    """Runs ``m`` steps of a loop function in one call, through bound numpy buffers.
+
+    ``Function.buffer()`` binds the input and output arrays once, which removes CasADi's
+    per-call conversion (it would cost more than the steps themselves).
+    """
+
+    def __init__(self, step: ca.Function, m: int) -> None:
+        n_z, n_ext, n_p = step.size1_in(0), step.size1_in(1), step.size1_in(2)
+        acc = step.mapaccum("run", m)
+        z = ca.MX.sym("z", n_z)
+        ext = ca.MX.sym("ext", n_ext)
+        p = ca.MX.sym("p", n_p)
+        outs = acc(z, ca.repmat(ext, 1, m), ca.repmat(p, 1, m))
+        self.function = ca.Function(f"run{m}", [z, ext, p], outs)
+        self.m = m
+        self.z_in = np.zeros(n_z)
+        self.ext_in = np.zeros(n_ext)
+        self.p_in = np.zeros(n_p)
+        self.z_out = np.zeros(n_z * m)
+        self.log_out = np.zeros(step.size1_out(1) * m)
+        self._buffer, self._trigger = self.function.buffer()
+        self._buffer.set_arg(0, memoryview(self.z_in))
+        self._buffer.set_arg(1, memoryview(self.ext_in))
+        self._buffer.set_arg(2, memoryview(self.p_in))
+        self._buffer.set_res(0, memoryview(self.z_out))
+        self._buffer.set_res(1, memoryview(self.log_out))
+
+    def __call__(self, z: np.ndarray, ext: np.ndarray, p: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(states n_z x m, log rows m x n_log) after m steps from z; copies, safe to keep."""
+        self.z_in[:] = z
+        self.ext_in[:] = ext
+        self.p_in[:] = p
+        self._trigger()
+        states = self.z_out.reshape((-1, self.m), order="F").copy()
+        log = self.log_out.reshape((-1, self.m), order="F").T.copy()
+        return states, log
 
 
 class ExternalController(Protocol):
@@ -68,7 +110,7 @@ def simulate(
     chunk = controller.period_steps if controller is not None else min(n_steps, DEFAULT_CHUNK)
     if chunk < 1:
         raise SimulationError(f"controller period must be >= 1 step, got {chunk}")
-    runners: dict[int, ca.Function] = {}
+    runners = loop.runners
     z = loop.initial_state()
     n_log = step.size1_out(1)
     logs = np.full((n_steps + 1, n_log), np.nan)
@@ -89,10 +131,8 @@ def simulate(
             infos.append({"t": done * loop.dt, **info})
         runner = runners.get(m)
         if runner is None:
-            runner = runners[m] = step.mapaccum("run", m)
+            runner = runners[m] = ChunkRunner(step, m)
         z_all, log = runner(z, ext, params)
-        z_all = np.asarray(z_all)
-        log = np.asarray(log).T
         bad = _first_bad(z_all)
         if bad is not None:
             logs[done + 1: done + 1 + bad] = log[:bad]
