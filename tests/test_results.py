@@ -62,3 +62,16 @@ def test_summary_and_notebook_view(seed_designs):
         r["nope"]
     with pytest.raises(ValueError):
         r.data[0, 0] = 1.0  # immutable
+
+
+def test_compiled_and_interpreted_runs_are_bit_identical(seed_designs, monkeypatch, tmp_path):
+    """Same IEEE operations in the same order (no FMA contraction): equality, not closeness."""
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
+    for name in ("diffdrive_trajectory", "ackermann_polar"):
+        design = seed_designs[name]
+        fast = simulate(design.closed_loop(), design.simulation.duration)
+        slow = simulate(design.closed_loop(), design.simulation.duration, compiled=False)
+        assert "compiled C" in fast.meta["engine"], fast.meta["engine"]
+        assert "compiled" not in slow.meta["engine"]
+        np.testing.assert_array_equal(fast.data, slow.data)
+    assert list(tmp_path.glob("*.so"))

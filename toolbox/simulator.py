@@ -20,9 +20,9 @@ from toolbox.errors import SimulationError
 from toolbox.results import RunStatus, SimulationResult
 
 DIVERGENCE_LIMIT = 1e6  # any state beyond this magnitude counts as diverged
-# mapaccum's construction time grows faster than linearly with its length; 500 steps keep it
-# at a few ms while the per-call overhead stays negligible
-DEFAULT_CHUNK = 500
+# mapaccum's construction time grows faster than linearly with its length; 200 steps keep it
+# (and the compiled chunk) small while the per-call overhead stays negligible
+DEFAULT_CHUNK = 200
 
 
 class ChunkRunner:
@@ -32,14 +32,21 @@ class ChunkRunner:
     per-call conversion (it would cost more than the steps themselves).
     """
 
-    def __init__(self, step: ca.Function, m: int) -> None:
+    def __init__(self, step: ca.Function, m: int, compile: bool = False) -> None:
         n_z, n_ext, n_p = step.size1_in(0), step.size1_in(1), step.size1_in(2)
         acc = step.mapaccum("run", m)
         z = ca.MX.sym("z", n_z)
         ext = ca.MX.sym("ext", n_ext)
         p = ca.MX.sym("p", n_p)
         outs = acc(z, ca.repmat(ext, 1, m), ca.repmat(p, 1, m))
-        self.function = ca.Function(f"run{m}", [z, ext, p], outs)
+        self.function = ca.Function(f"closed_loop_run{m}", [z, ext, p], outs)
+        self.engine = "interpreted (CasADi VM)"
+        if compile:
+            from toolbox.compiled import compile_function
+
+            compiled, self.engine = compile_function(self.function)
+            if compiled is not None:
+                self.function = compiled
         self.m = m
         self.z_in = np.zeros(n_z)
         self.ext_in = np.zeros(n_ext)
@@ -96,11 +103,13 @@ def simulate(
     controller: ExternalController | None = None,
     progress: Callable[[float], None] | None = None,
     meta: dict[str, Any] | None = None,
+    compiled: bool = True,
 ) -> SimulationResult:
     """Run ``loop`` for ``duration`` [s] from its initial state; never raises on divergence.
 
     A run whose state becomes non-finite or exceeds ``DIVERGENCE_LIMIT`` stops there; the result
-    keeps the rows before it and its status says when and why.
+    keeps the rows before it and its status says when and why. ``compiled`` lets repeated chunks
+    run as C (see ``compiled.py``; bit-identical); ``meta["engine"]`` says what ran.
     """
     n_steps = steps_for(duration, loop.dt)
     if (controller is None) != (loop.external is None):
@@ -111,6 +120,7 @@ def simulate(
     if chunk < 1:
         raise SimulationError(f"controller period must be >= 1 step, got {chunk}")
     runners = loop.runners
+    engines: set[str] = set()
     z = loop.initial_state()
     n_log = step.size1_out(1)
     logs = np.full((n_steps + 1, n_log), np.nan)
@@ -131,7 +141,10 @@ def simulate(
             infos.append({"t": done * loop.dt, **info})
         runner = runners.get(m)
         if runner is None:
-            runner = runners[m] = ChunkRunner(step, m)
+            # compile the chunk length the run repeats; a one-off remainder stays interpreted
+            repeats = m == chunk and n_steps >= 2 * chunk
+            runner = runners[m] = ChunkRunner(step, m, compile=repeats and compiled)
+        engines.add(runner.engine)
         z_all, log = runner(z, ext, params)
         bad = _first_bad(z_all)
         if bad is not None:
@@ -151,6 +164,7 @@ def simulate(
             progress(done / n_steps)
     units = {name: UNITS.get(name, "") for name in names}
     info_meta = dict(meta or {})
+    info_meta["engine"] = "; ".join(sorted(engines))
     if controller is not None:
         info_meta["controller_log"] = infos
     return SimulationResult(names, units, logs, status, info_meta)

@@ -1,0 +1,75 @@
+"""C-compiled twins of CasADi functions, cached on disk by content.
+
+The closed loop's CasADi VM costs about 1.3 us per step; compiled C runs the same IEEE
+operations in the same order in about 0.2 us. ``-ffp-contract=off`` forbids fused multiply-adds
+and no ``-ffast-math`` is used, so compiled and interpreted results are bit-identical (a test
+checks it). Every number of a design is an input of the function, so one compiled file serves
+every design of the same structure.
+
+The cache folder is ``$WMR_TOOLBOX_CACHE`` or ``$XDG_CACHE_HOME/wmr-toolbox`` (default
+``~/.cache/wmr-toolbox``). ``WMR_TOOLBOX_COMPILE=0`` turns compilation off. Without a C
+compiler, or when compiling fails, the caller keeps the interpreted function; the reason is
+returned, never hidden.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+def cache_dir() -> Path:
+    if os.environ.get("WMR_TOOLBOX_CACHE"):
+        return Path(os.environ["WMR_TOOLBOX_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "wmr-toolbox"
+
+
+def compiler() -> str | None:
+    """The C compiler to use, or None (also when compilation is turned off)."""
+    if os.environ.get("WMR_TOOLBOX_COMPILE", "1") == "0":
+        return None
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_function(fn: ca.Function) -> tuple[ca.Function | None, str]:
+    """(compiled twin or None, a one-line account of what happened)."""
+    cc = compiler()
+    if cc is None:
+        return None, "interpreted (no C compiler, or WMR_TOOLBOX_COMPILE=0)"
+    digest = hashlib.sha256()
+    digest.update(fn.serialize().encode())
+    digest.update(" ".join((cc, *FLAGS, ca.__version__)).encode())
+    key = digest.hexdigest()[:20]
+    name = fn.name()
+    folder = cache_dir()
+    so_path = folder / f"{name}_{key}.so"
+    if not so_path.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=folder) as tmp:
+                c_name = f"{name}_{key}.c"
+                gen = ca.CodeGenerator(c_name, {"with_header": False})
+                gen.add(fn)
+                gen.generate(tmp + os.sep)
+                tmp_so = Path(tmp) / f"{name}_{key}.so"
+                proc = subprocess.run([cc, *FLAGS, str(Path(tmp) / c_name), "-o", str(tmp_so),
+                                       "-lm"], capture_output=True, text=True, timeout=120)
+                if proc.returncode != 0:
+                    first = (proc.stderr.strip().splitlines() or ["no output"])[0]
+                    return None, f"interpreted (compiling failed: {first})"
+                os.replace(tmp_so, so_path)  # atomic: a concurrent reader never sees half a file
+        except (OSError, subprocess.SubprocessError) as exc:
+            return None, f"interpreted (compiling failed: {exc})"
+    try:
+        return ca.external(name, str(so_path)), f"compiled C ({so_path.name})"
+    except RuntimeError as exc:
+        return None, f"interpreted (loading the compiled file failed: {exc})"
