@@ -63,29 +63,26 @@ def parse_design(doc: dict, where: str, path: Path, text: str = "") -> Design:
     mode = top.string("mode", "accurate", ("seed", "accurate"))
     seedy = mode == "seed"
 
-    robot_t = top.table("robot", required=True)
-    assert robot_t is not None
+    robot_t = top.required_table("robot")
     kind = robot_t.string("kind", choices=("diffdrive", "ackermann"))
     robot = _robot(robot_t, kind)
 
-    sim_t = top.table("simulation", required=True)
-    assert sim_t is not None
+    sim_t = top.required_table("simulation")
     simulation = _simulation(sim_t, seedy)
 
     sensors_t = top.table("sensors") or Table({}, where, "sensors")
     encoder = sensors_t.string("encoder", "seed" if seedy else "counter", ENCODER_MODES)
     sensors_t.finish()
 
-    control_t = top.table("control", required=True)
-    assert control_t is not None
+    control_t = top.required_table("control")
     wheel_pid = speed_pid = polar = mpc = None
     if kind == "diffdrive":
-        wheel_pid = _pid(control_t.table("wheels", required=True))
+        wheel_pid = _pid(control_t.required_table("wheels"))
         if control_t.has("speed"):
             raise control_t.error("speed", "is for the Ackermann car; the differential drive "
                                   "uses control.wheels")
     else:
-        speed_pid = _pid(control_t.table("speed", required=True))
+        speed_pid = _pid(control_t.required_table("speed"))
         if control_t.has("wheels"):
             raise control_t.error("wheels", "is for the differential drive; the Ackermann car "
                                   "uses control.speed")
@@ -97,8 +94,7 @@ def parse_design(doc: dict, where: str, path: Path, text: str = "") -> Design:
         mpc = parse_mpc(mpc_t, kind, simulation.dt)
     control_t.finish()
 
-    scen_t = top.table("scenario", required=True)
-    assert scen_t is not None
+    scen_t = top.required_table("scenario")
     reference = _scenario(scen_t, kind)
     if isinstance(reference, (PointReference, LineReference, PathReference)) and polar is None \
             and mpc is None:
@@ -157,8 +153,7 @@ def _simulation(t: Table, seedy: bool) -> SimulationSettings:
     return SimulationSettings(dt, duration, integrator, substeps, start)
 
 
-def _pid(t: Table | None) -> PIDGains:
-    assert t is not None
+def _pid(t: Table) -> PIDGains:
     gains = PIDGains(
         kp=t.number("kp", nonnegative=True),
         ki=t.number("ki", 0.0, nonnegative=True),

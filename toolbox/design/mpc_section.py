@@ -1,11 +1,105 @@
-"""The ``[control.mpc]`` section of a design file."""
+"""The ``[control.mpc]`` section of a design file -> ``MpcSettings``.
+
+    [control.mpc]
+    active = false          # true: the MPC replaces the polar controller; false: the
+                            # alternative that `toolbox compare` runs beside polar+PID
+    horizon = 20            # samples
+    period = 0.05           # s, a whole multiple of simulation.dt
+    solver = "rti"          # "rti" (one Gauss-Newton QP per sample) | "sqp" | "ipopt"
+    qp_solver = "hpipm"     # "hpipm" | "qrqp"
+    substeps = 2            # RK4 steps per sample in the prediction
+    max_iterations = 20     # sqp / ipopt iteration cap per sample
+    [control.mpc.weights]   # position, speed, torque; omega (diffdrive);
+                            # steering, steering_rate (ackermann)
+    [control.mpc.terminal]  # position, speed; omega (diffdrive)
+    [control.mpc.limits]    # torque (N m, required); steering_deg, steering_rate_deg_s
+                            # (ackermann); omega (diffdrive); speed_min, speed_max (m/s)
+"""
 
 from __future__ import annotations
 
+import math
+
 from toolbox.design.tomlread import Table
+from toolbox.mpc.settings import (
+    QP_SOLVERS,
+    SOLVERS,
+    MpcLimits,
+    MpcSettings,
+    MpcTerminal,
+    MpcWeights,
+)
+
+STAGE_KEYS = {
+    "diffdrive": ("position", "speed", "omega", "torque"),
+    "ackermann": ("position", "speed", "torque", "steering", "steering_rate"),
+}
+TERMINAL_KEYS = {"diffdrive": ("position", "speed", "omega"), "ackermann": ("position", "speed")}
+OTHER_KIND = {"diffdrive": "the Ackermann car", "ackermann": "the differential drive"}
 
 
-def parse_mpc(table: Table, kind: str, dt: float) -> None:
-    """Not available yet: any key in ``[control.mpc]`` is reported as unknown."""
+def parse_mpc(table: Table, kind: str, dt: float) -> MpcSettings:
+    """Read and check ``[control.mpc]`` for a robot of ``kind`` simulated at ``dt`` [s]."""
+    active = table.boolean("active", False)
+    horizon = table.integer("horizon", 20, minimum=1)
+    period = table.number("period", 0.05, positive=True)
+    steps = round(period / dt)
+    if steps < 1 or abs(steps * dt - period) > 1e-9 * max(1.0, period):
+        raise table.error("period", f"must be a whole multiple of simulation.dt = {dt:g} s",
+                          period)
+    solver = table.string("solver", "rti", SOLVERS)
+    qp_solver = table.string("qp_solver", "hpipm", QP_SOLVERS)
+    substeps = table.integer("substeps", 2, minimum=1)
+    max_iterations = table.integer("max_iterations", 20, minimum=1)
+    weights = MpcWeights(**_weights(table.table("weights"), table, "weights",
+                                    STAGE_KEYS, kind, MpcWeights()))
+    terminal = MpcTerminal(**_weights(table.table("terminal"), table, "terminal",
+                                      TERMINAL_KEYS, kind, MpcTerminal()))
+    limits_t = table.table("limits", required=True)
+    assert limits_t is not None
+    limits = _limits(limits_t, kind)
     table.finish()
-    return None
+    return MpcSettings(horizon=horizon, period=steps * dt, limits=limits, weights=weights,
+                       terminal=terminal, solver=solver, qp_solver=qp_solver,
+                       substeps=substeps, max_iterations=max_iterations, active=active)
+
+
+def _weights(t: Table | None, parent: Table, name: str, keys: dict, kind: str,
+             defaults) -> dict[str, float]:
+    if t is None:
+        return {}
+    other = "diffdrive" if kind == "ackermann" else "ackermann"
+    for key in keys[other]:
+        if key not in keys[kind] and t.has(key):
+            raise t.error(key, f"is for {OTHER_KIND[kind]}, not this robot", t.data[key])
+    values = {k: t.number(k, getattr(defaults, k), nonnegative=True) for k in keys[kind]}
+    t.finish()
+    return values
+
+
+def _limits(t: Table, kind: str) -> MpcLimits:
+    torque = t.number("torque", positive=True)
+    speed_min = t.number("speed_min", -math.inf, allow_inf=True)
+    speed_max = t.number("speed_max", math.inf, allow_inf=True)
+    if speed_min > 0:
+        raise t.error("speed_min", "must be <= 0 (the robot starts at rest)", speed_min)
+    if speed_max < 0:
+        raise t.error("speed_max", "must be >= 0 (the robot starts at rest)", speed_max)
+    if not speed_min < speed_max:
+        raise t.error("speed_max", f"must be above limits.speed_min = {speed_min:g}", speed_max)
+    if kind == "diffdrive":
+        for key in ("steering_deg", "steering_rate_deg_s"):
+            if t.has(key):
+                raise t.error(key, "is for the Ackermann car, not the differential drive",
+                              t.data[key])
+        omega = t.number("omega", math.inf, positive=True, allow_inf=True)
+        t.finish()
+        return MpcLimits(torque, None, math.inf, speed_min, speed_max, omega)
+    if t.has("omega"):
+        raise t.error("omega", "is for the differential drive, not the Ackermann car",
+                      t.data["omega"])
+    steering_deg = t.number("steering_deg", None, positive=True, maximum=89.0)
+    rate_deg = t.number("steering_rate_deg_s", math.inf, positive=True, allow_inf=True)
+    t.finish()
+    steering = None if steering_deg is None else math.radians(steering_deg)
+    return MpcLimits(torque, steering, math.radians(rate_deg), speed_min, speed_max)

@@ -109,6 +109,13 @@ class Table:
             raise self.error(name, "must be a non-empty list of points [[x, y], ...]", value)
         return tuple(self._point(f"{name}[{i}]", v) for i, v in enumerate(value))
 
+    def required_table(self, name: str) -> Table:
+        """A sub-table that must be present."""
+        table = self.table(name, required=True)
+        if table is None:  # unreachable: _get raised already; kept for the type checker
+            raise self.error(name, "is required")
+        return table
+
     def table(self, name: str, required: bool = False) -> Table | None:
         value = self._get(name, _MISSING if required else None)
         if value is None:
