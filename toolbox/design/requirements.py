@@ -2,7 +2,7 @@
 
 Layout (every key optional; see docs/requirements.md):
 
-    [requirements.loops.<loop>]        # <loop>: speed | wheels | wheel_left | wheel_right | v | omega
+    [requirements.loops.<loop>]   # speed | wheels | wheel_left | wheel_right | v | omega
     basis = "implemented"              # which margins are checked: implemented | continuous | both
     gain_margin_db = 6.0               # minimum gain margin [dB]
     phase_margin_deg = 45.0            # minimum phase margin [deg]

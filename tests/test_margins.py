@@ -1,0 +1,274 @@
+"""Margins: python-control and closed forms as oracles, the guards against python-control's
+discrete-loop defects, and the three-way self-check on every shipped design."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from toolbox.analysis.loops import StateSpaceData, design_loops
+from toolbox.analysis.margins import (
+    cancel_boundary_pairs,
+    from_tf,
+    margins,
+    mimo_disk_margin,
+    mu2,
+    pade_coefficients,
+)
+from toolbox.analysis.selfcheck import nyquist_verdict, self_check, sweep_disk_margin
+
+
+def _ct_margins(ss):
+    import control as ct
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return ct.stability_margins(ss.to_tf(), returnall=True)
+
+
+def _single_loops(designs):
+    for dname, design in designs.items():
+        for lname, loop in design_loops(design).items():
+            if loop.channels == 1:
+                yield f"{dname}.{lname}", loop
+
+
+def test_continuous_margins_equal_python_control(seed_designs):
+    # oracle: python-control stability_margins on the same continuous loop (its 'poly' method is
+    # exact for continuous TFs: roots of polynomials); 1e-9 relative covers root refinement
+    import control as ct
+
+    checked = 0
+    for name, loop in _single_loops(seed_designs):
+        m = margins(loop.continuous_ss)
+        gm, pm, _, _, wc, _ = ct.stability_margins(loop.continuous_tf())
+        assert m.gain_margin == gm == math.inf, name
+        assert m.phase_margin_deg == pytest.approx(pm, rel=1e-9), name
+        assert m.gain_crossover_rad_s == pytest.approx(wc, rel=1e-9), name
+        checked += 1
+    assert checked == 11
+    # a loop with a finite gain margin: L = k / (s (s+1) (s+2)): GM = 6/k at omega = sqrt(2)
+    ss = from_tf([2.0], np.polymul([1, 0], np.polymul([1, 1], [1, 2])))
+    m = margins(ss)
+    gm, pm, sm, _wg, wc, _ws = ct.stability_margins(ct.tf([2.0], [1, 3, 2, 0]))
+    assert m.gain_margin == pytest.approx(3.0, rel=1e-12) == pytest.approx(gm, rel=1e-12)
+    assert m.phase_crossover_rad_s == pytest.approx(math.sqrt(2), rel=1e-12)
+    assert m.phase_margin_deg == pytest.approx(pm, rel=1e-9)
+    assert m.modulus_margin == pytest.approx(sm, rel=1e-7)
+
+
+@pytest.mark.parametrize(("a", "b", "kp", "ki"), [(0.09, 2.5, 1.0, 5.0), (3.0, 1.0, 0.4, 9.0),
+                                                  (0.5, 20.0, 2.0, 0.3)])
+def test_pi_on_first_order_plant_closed_form(a, b, kp, ki):
+    # oracle: closed form. L = b (kp s + ki) / (s (s + a)); |L(j w)| = 1 solves
+    # w^4 + (a^2 - b^2 kp^2) w^2 - b^2 ki^2 = 0, PM = 90 + atan(kp w / ki) - atan(w / a) deg,
+    # delay margin PM / w. 1e-9: only root refinement separates the two.
+    q = a * a - b * b * kp * kp
+    wc = math.sqrt((-q + math.sqrt(q * q + 4 * b * b * ki * ki)) / 2)
+    pm = 90 + math.degrees(math.atan(kp * wc / ki) - math.atan(wc / a))
+    ss = from_tf([b * kp, b * ki], [1, a, 0])
+    m = margins(ss)
+    assert m.gain_crossover_rad_s == pytest.approx(wc, rel=1e-9)
+    assert m.phase_margin_deg == pytest.approx(pm, rel=1e-9)
+    assert m.delay_margin_s == pytest.approx(math.radians(pm) / wc, rel=1e-9)
+    assert m.gain_margin == math.inf
+    assert self_check(ss, m).ok
+
+
+def test_every_shipped_margin_passes_the_self_check(seed_designs):
+    # the three-way check (analytic vs sweep vs closed-loop poles at 0.99x / 1.01x), continuous
+    # and as implemented, every single loop of every shipped seed design
+    for name, loop in _single_loops(seed_designs):
+        for ss in (loop.continuous_ss, loop.implemented_ss):
+            m = margins(ss)
+            sc = self_check(ss, m)
+            assert sc.ok, (name, sc.failures())
+            names = {item.name for item in sc.items}
+            assert {"gain margin (poles)", "delay margin (poles)", "phase margin (sweep)",
+                    "modulus margin (sweep)", "disk margin (sweep)", "Nyquist count"} <= names
+
+
+def test_self_check_reports_a_wrong_margin(seed_designs):
+    # a gain margin 5 % off, or a delay margin 5 % off, must be caught by the pole checks
+    loop = design_loops(seed_designs["diffdrive_wheel_speed"])["wheel_left"]
+    ss = loop.implemented_ss
+    m = margins(ss)
+    wrong = dataclasses.replace(m, gain_margin=m.gain_margin * 1.05)
+    assert "gain margin (poles)" in {i.name for i in self_check(ss, wrong).failures()}
+    car = design_loops(seed_designs["ackermann_speed"])["speed"].continuous_ss
+    mc = margins(car)
+    wrong = dataclasses.replace(mc, delay_margin_s=mc.delay_margin_s * 0.95)
+    assert "delay margin (poles)" in {i.name for i in self_check(car, wrong).failures()}
+
+
+def test_disk_margin_equals_python_control(seed_designs):
+    # oracle: python-control disk_margins (skew 0) on a dense grid around the peak; the grid can
+    # only over-estimate the margin, by at most the grid's resolution (1e-4 relative here)
+    import control as ct
+
+    picked = {"ackermann_speed": seed_designs["ackermann_speed"],
+              "diffdrive_wheel_speed": seed_designs["diffdrive_wheel_speed"]}
+    for name, loop in _single_loops(picked):
+        for ss in (loop.continuous_ss, loop.implemented_ss):
+            m = margins(ss)
+            w0 = m.modulus_frequency_rad_s
+            top = math.pi / ss.dt if ss.is_discrete else w0 * 1e3
+            grid = np.unique(np.concatenate([np.geomspace(w0 / 3, min(w0 * 3, top), 1500),
+                                             np.geomspace(1e-3, top, 1500)]))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                dm, _, _ = ct.disk_margins(ss.to_tf(), grid)
+            if not ss.is_discrete:  # s -> inf, outside any grid: S -> 1/(1 + D)
+                dm = min(dm, 1 / abs(1 / (1 + ss.d[0, 0]) - 0.5))
+            assert m.disk_margin <= dm * (1 + 1e-12), name
+            assert m.disk_margin == pytest.approx(dm, rel=1e-4), name
+            # same formula, two evaluation routes (polynomials vs solves): rounding only
+            assert sweep_disk_margin(ss, grid) == pytest.approx(dm, rel=1e-9)
+
+
+# ---- guards against python-control's discrete-loop defects --------------------------------
+def _pi_delay_loop(dt=0.005):
+    # PI (the seed's difference equation) on a sampled first-order plant with one step of delay
+    a = math.exp(-0.9 * dt)
+    num = np.polymul([1 + 5 * dt, -1], [(1 - a) / 0.9 * 25])
+    den = np.polymul([1, -1], np.polymul([1, -a], [1, 0]))
+    return num, den, dt
+
+
+def test_guard_spurious_gain_margin_at_zero_frequency():
+    # python-control issue 784: with an integrator, it reports a phase crossover at omega = 0
+    # with a gain margin of about 0; ours starts above 0 and drops crossings at a pole
+    import control as ct
+
+    num, den, dt = _pi_delay_loop()
+    gms, _, _, w180, _, _ = ct.stability_margins(ct.tf(num, den, dt), returnall=True)
+    assert np.any((w180 < 1e-9) & (gms < 1e-6))  # the defect, in python-control 0.10.2
+    m = margins(from_tf(num, den, dt))
+    assert min(m.phase_crossovers) > 1.0
+    good = gms[w180 > 1e-9][0]
+    assert m.gain_margin == pytest.approx(good, rel=1e-6)  # the real crossing, both agree
+    assert self_check(from_tf(num, den, dt), m).ok
+
+
+def test_guard_pole_zero_pair_at_one(seed_designs):
+    # a loop written with an angle difference carries a (z - 1)/(z - 1) pair; python-control then
+    # reports a nonsense modulus margin (far above |1 + L(-1)|, which bounds it); ours cancels
+    # the pair and gives the loop's own margins
+    import control as ct
+
+    tf = design_loops(seed_designs["ackermann_speed"])["speed"].implemented_tf()
+    num, den, dt = tf.num[0][0], tf.den[0][0], tf.dt
+    num2, den2 = np.polymul(num, [1, -1]), np.polymul(den, [1, -1])
+    with warnings.catch_warnings():  # it warns that it falls back to its 'frd' method
+        warnings.simplefilter("ignore")
+        _, _, sm, _, _, _ = ct.stability_margins(ct.tf(num2, den2, dt), returnall=True)
+    bound = abs(1 + np.polyval(num, -1) / np.polyval(den, -1))
+    assert sm.size == 0 or np.min(sm) > bound  # the defect
+    _n3, _d3, count = cancel_boundary_pairs(num2, den2, discrete=True)
+    assert count == 1
+    m_pair, m_plain = margins(from_tf(num2, den2, dt)), margins(from_tf(num, den, dt))
+    assert m_pair.modulus_margin == pytest.approx(m_plain.modulus_margin, rel=1e-9)
+    assert m_pair.modulus_margin <= bound * (1 + 1e-12)  # rounding of two evaluation routes
+    # python-control also misses the modulus margin of the plain loop (returns none: infinite)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, _, sm_plain, _, _, _ = ct.stability_margins(tf, returnall=True)
+    assert sm_plain.size == 0 and math.isfinite(m_plain.modulus_margin)
+
+
+def test_guard_no_crossover_above_nyquist(seed_designs):
+    # python-control reports the modulus-margin frequency of the wheel loop above pi/dt; every
+    # frequency of ours lies in (0, pi/dt], and a grid reaching past Nyquist is cut (noted)
+    loop = design_loops(seed_designs["diffdrive_wheel_speed"])["wheel_left"]
+    ss = loop.implemented_ss
+    nyq = math.pi / ss.dt
+    _, _, _, w180, _wc, ws = _ct_margins(ss)
+    assert np.max(ws) > nyq  # the defect
+    m = margins(ss)
+    for w in (m.phase_crossover_rad_s, m.gain_crossover_rad_s, m.modulus_frequency_rad_s,
+              *m.phase_crossovers, *m.gain_crossovers):
+        assert 0 < w <= nyq
+    m2 = margins(ss, omega=np.geomspace(1e-2, 4 * nyq, 20000))
+    assert any("above Nyquist" in n for n in m2.notes)
+    assert m2.gain_margin == pytest.approx(m.gain_margin, rel=1e-9)
+    # python-control also finds a phase crossover at 25.65 rad/s that is not there: our pole
+    # check shows the first instability at the gain margin found at Nyquist
+    assert np.any(np.abs(w180 - 25.65) < 0.1)
+    assert self_check(ss, m).ok
+
+
+def test_guard_nyquist_count_that_flips_with_rounding():
+    # L = k / (s (s+1) (s+2)) at k = 6 (1 + 1e-6): closed-loop poles 1e-7 right of the axis; the
+    # two indentations count 2 and 0. The verdict is "ambiguous" and the poles decide.
+    den = np.polymul([1, 0], np.polymul([1, 1], [1, 2]))
+    flip = nyquist_verdict(from_tf([6 * (1 + 1e-6)], den))
+    assert round(flip.counts[0]) != round(flip.counts[1])
+    assert flip.ambiguous and flip.poles_unstable == 2
+    at = nyquist_verdict(from_tf([6.0], den))  # on the boundary: counts agree but pass by -1
+    assert at.ambiguous and at.poles_unstable == 2
+    for k, n in ((6 * (1 - 1e-3), 0), (6 * (1 + 1e-3), 2), (20.0, 2)):
+        v = nyquist_verdict(from_tf([k], den))
+        assert not v.ambiguous and v.count == n == v.poles_unstable
+
+
+# ---- multivariable -------------------------------------------------------------------------
+def test_mu_closed_form_equals_brute_force_scaling():
+    # oracle: min over a fine grid of d of sigma_max(diag(d,1) M diag(1/d,1))
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        m = rng.normal(size=(2, 2)) + 1j * rng.normal(size=(2, 2))
+        ds = np.geomspace(1e-3, 1e3, 20001)
+        stack = np.empty((ds.size, 2, 2), dtype=complex)
+        stack[:, 0, 0], stack[:, 1, 1] = m[0, 0], m[1, 1]
+        stack[:, 0, 1], stack[:, 1, 0] = m[0, 1] * ds, m[1, 0] / ds
+        brute = float(np.min(np.linalg.svd(stack, compute_uv=False)[:, 0]))
+        assert float(mu2(m)) == pytest.approx(brute, rel=1e-6)
+        assert float(mu2(m)) >= max(abs(np.linalg.eigvals(m))) - 1e-12  # rho <= mu
+
+
+def test_mimo_disk_margin_of_decoupled_loops_is_the_worst_loop():
+    # oracle: for L = diag(L1, L2), mu(S - I/2) = max(|S1 - 1/2|, |S2 - 1/2|): the simultaneous
+    # disk margin is the smaller SISO one
+    l1 = from_tf([2.5, 12.5], [1, 0.9, 0])
+    l2 = from_tf([8.0, 3.0], [1, 5.0, 0])
+    z = np.zeros((l1.a.shape[0], l2.a.shape[0]))
+    both = StateSpaceData(np.block([[l1.a, z], [z.T, l2.a]]), np.block([[l1.b, z[:, :1]],
+                          [z.T[:, :1], l2.b]]), np.block([[l1.c, z[:1, :]], [z.T[:1, :], l2.c]]),
+                          np.diag([l1.d[0, 0], l2.d[0, 0]]))
+    alpha, _ = mimo_disk_margin(both)
+    assert alpha == pytest.approx(min(margins(l1).disk_margin, margins(l2).disk_margin),
+                                  rel=1e-6)
+
+
+def test_pade_equals_python_control():
+    import control as ct
+
+    for order in (1, 4, 8):
+        num, den = pade_coefficients(0.03, order)
+        rnum, rden = ct.pade(0.03, order)
+        np.testing.assert_allclose(num, rnum, rtol=1e-12)
+        np.testing.assert_allclose(den, rden, rtol=1e-12)
+
+
+def test_implemented_margins_equal_python_control_where_it_is_right(seed_designs):
+    # oracle: python-control on the Ackermann discrete loop, where its 'poly' method is accurate
+    # (its PM and crossover; it misses the gain margin at z = -1, checked by poles instead)
+    ss = design_loops(seed_designs["ackermann_speed"])["speed"].implemented_ss
+    _, pms, _, _, wcs, _ = _ct_margins(ss)
+    m = margins(ss)
+    assert m.phase_margin_deg == pytest.approx(pms[0], rel=1e-7)
+    assert m.gain_crossover_rad_s == pytest.approx(wcs[0], rel=1e-7)
+
+
+def test_mimo_self_check_catches_a_wrong_disk_margin(seed_designs):
+    from toolbox.analysis.check import _mimo_check
+
+    ss = design_loops(seed_designs["diffdrive_wheel_speed"])["wheels"].implemented_ss
+    alpha, _ = mimo_disk_margin(ss)
+    assert _mimo_check(ss, alpha).ok
+    bad = _mimo_check(ss, alpha * 1.02)
+    assert "multivariable disk margin (sweep)" in {i.name for i in bad.failures()}

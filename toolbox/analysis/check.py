@@ -1,0 +1,388 @@
+"""Evaluate a design's requirements: margins of every loop (self-checked) and its scenario.
+
+``check_design(design)`` is the one entry point (``toolbox check`` and the report use it). Every
+loop always gets two implicit requirements: its implemented closed loop is stable (an unstable
+loop fails with its poles, it is not bad input), and its margins pass the self-check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from toolbox.analysis.loops import Loop, StateSpaceData, design_loops
+from toolbox.analysis.margins import MarginSet, margins, mimo_disk_margin
+from toolbox.analysis.selfcheck import CheckItem, SelfCheck, self_check
+from toolbox.design import Design
+from toolbox.design.requirements import SPEED_SCENARIOS, Requirements
+from toolbox.errors import DesignError
+from toolbox.references import (
+    BodySpeedReference,
+    CarSpeedReference,
+    LineReference,
+    PathReference,
+    PointReference,
+    WheelSpeedReference,
+)
+
+MARGIN_UNITS = {
+    "gain_margin_db": "dB", "phase_margin_deg": "deg", "delay_margin_s": "s",
+    "delay_margin_samples": "samples", "disk_margin": "1", "modulus_margin": "1",
+}
+
+
+@dataclass(frozen=True)
+class LoopAnalysis:
+    """Margins of one loop, continuous and as implemented, with their self-checks.
+
+    For the 2x2 ``wheels`` loop the gain, phase, delay and modulus margins are the worst of the
+    loop-at-a-time views (wheel_left, wheel_right) and ``disk_margin`` is the multivariable
+    (simultaneous) disk margin; ``loop_at_a_time_disk_margin`` keeps the single-loop one.
+    """
+
+    name: str
+    description: str
+    continuous: MarginSet
+    implemented: MarginSet
+    check_continuous: SelfCheck
+    check_implemented: SelfCheck
+    loop_at_a_time_disk_margin: tuple[float, float] | None = None
+
+    @property
+    def selfcheck_ok(self) -> bool:
+        return self.check_continuous.ok and self.check_implemented.ok
+
+    def selfcheck_failures(self) -> list[str]:
+        out = []
+        for basis, sc in (("continuous", self.check_continuous),
+                          ("implemented", self.check_implemented)):
+            out.extend(f"{basis} {item.name}: {item.detail}" for item in sc.failures())
+        return out
+
+    def margin_set(self, basis: str) -> MarginSet:
+        return self.continuous if basis == "continuous" else self.implemented
+
+    def to_json(self) -> dict:
+        out = {
+            "description": self.description,
+            "continuous": self.continuous.as_dict(),
+            "implemented": self.implemented.as_dict(),
+            "selfcheck_ok": bool(self.selfcheck_ok),
+            "selfcheck_failures": self.selfcheck_failures(),
+        }
+        if self.loop_at_a_time_disk_margin is not None:
+            out["loop_at_a_time_disk_margin"] = {
+                "continuous": _finite_or_none(self.loop_at_a_time_disk_margin[0]),
+                "implemented": _finite_or_none(self.loop_at_a_time_disk_margin[1]),
+            }
+        return out
+
+
+@dataclass(frozen=True)
+class RequirementResult:
+    """One requirement: ``value`` against ``limit`` (``sense`` "min": value >= limit)."""
+
+    name: str
+    value: float
+    limit: float
+    passed: bool
+    unit: str
+    sense: str = "min"
+    detail: str = ""
+
+    @property
+    def message(self) -> str:
+        rel = ">=" if self.sense == "min" else "<="
+        verdict = "holds" if self.passed else "FAILS"
+        text = f"{self.name} = {_fmt(self.value)} {self.unit}, required {rel} " \
+               f"{_fmt(self.limit)} {self.unit}: {verdict}"
+        return f"{text} ({self.detail})" if self.detail else text
+
+    def to_json(self) -> dict:
+        value = _finite_or_none(self.value)
+        return {"name": self.name, "value": value, "limit": self.limit,
+                "passed": bool(self.passed),
+                "unit": self.unit, "sense": self.sense,
+                "value_infinite": value is None and not math.isnan(self.value),
+                "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class DesignCheck:
+    name: str
+    path: str
+    loops: dict[str, LoopAnalysis]
+    requirements: list[RequirementResult] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(r.passed for r in self.requirements)
+
+    def failures(self) -> list[RequirementResult]:
+        return [r for r in self.requirements if not r.passed]
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name, "path": self.path, "passed": bool(self.passed),
+            "loops": {name: la.to_json() for name, la in self.loops.items()},
+            "requirements": [r.to_json() for r in self.requirements],
+        }
+
+
+# ---- analysis ----------------------------------------------------------------------------
+def analyse_loops(design: Design) -> dict[str, LoopAnalysis]:
+    """Margins and self-checks of every loop of ``design`` (cached on the loop's numbers)."""
+    sim = design.simulation
+    gains = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
+    key = (design.robot, gains, sim.dt, sim.integrator, sim.substeps,
+           design.encoder if design.kind == "diffdrive" else "")
+    return dict(_analyse_cached(key, design))
+
+
+def _analyse_cached(key, design: Design):
+    return _ANALYSED(key, lambda: _analyse(design_loops(design)))
+
+
+class _Cache:
+    """A small memo on the loop-defining numbers (designs often share their inner loops); the
+    results are frozen dataclasses, so sharing them is safe. Bounded to ``size`` entries."""
+
+    def __init__(self, size: int = 64) -> None:
+        self.store: dict = {}
+        self.size = size
+
+    def __call__(self, key, make):
+        if key not in self.store:
+            if len(self.store) >= self.size:
+                self.store.pop(next(iter(self.store)))
+            self.store[key] = tuple(make().items())
+        return self.store[key]
+
+
+_ANALYSED = _Cache()
+
+
+def analyse_loop(loop: Loop) -> LoopAnalysis:
+    """Margins and self-checks of one single loop."""
+    mc, mi = margins(loop.continuous_ss), margins(loop.implemented_ss)
+    return LoopAnalysis(loop.name, loop.description, mc, mi,
+                        self_check(loop.continuous_ss, mc), self_check(loop.implemented_ss, mi))
+
+
+def _analyse(loops: dict[str, Loop]) -> dict[str, LoopAnalysis]:
+    out: dict[str, LoopAnalysis] = {}
+    for name, loop in loops.items():
+        if loop.channels == 1:
+            out[name] = analyse_loop(loop)
+    if "wheels" in loops:
+        out = {"wheels": _mimo(loops["wheels"], out["wheel_left"], out["wheel_right"]), **out}
+    return out
+
+
+def _mimo(loop: Loop, left: LoopAnalysis, right: LoopAnalysis) -> LoopAnalysis:
+    sets = []
+    checks = []
+    for basis, ss in (("continuous", loop.continuous_ss), ("implemented", loop.implemented_ss)):
+        views = (left.margin_set(basis), right.margin_set(basis))
+        alpha, w_peak = mimo_disk_margin(ss)
+        worst = _worst(views)
+        sets.append(replace(worst, disk_margin=alpha,
+                            notes=(*worst.notes, "gain/phase/delay/modulus: worst loop-at-a-time "
+                                   f"view; disk margin: multivariable (peak at {w_peak:.6g} "
+                                   "rad/s)")))
+        checks.append(_mimo_check(ss, alpha))
+    lat = (min(left.continuous.disk_margin, right.continuous.disk_margin),
+           min(left.implemented.disk_margin, right.implemented.disk_margin))
+    return LoopAnalysis(loop.name, loop.description, sets[0], sets[1], checks[0], checks[1], lat)
+
+
+def _worst(views: tuple[MarginSet, MarginSet]) -> MarginSet:
+    a, b = views
+    pick = a if abs(a.phase_margin_deg) <= abs(b.phase_margin_deg) else b
+    gm = a if abs(math.log(a.gain_margin)) <= abs(math.log(b.gain_margin)) else b
+    dm = a if a.delay_margin_s <= b.delay_margin_s else b
+    mm = a if a.modulus_margin <= b.modulus_margin else b
+    return replace(pick, gain_margin=gm.gain_margin, phase_crossover_rad_s=gm.phase_crossover_rad_s,
+                   delay_margin_s=dm.delay_margin_s, modulus_margin=mm.modulus_margin,
+                   modulus_frequency_rad_s=mm.modulus_frequency_rad_s,
+                   stable=a.stable and b.stable, unstable_poles=a.unstable_poles)
+
+
+def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
+    """Gains inside the multivariable disk, independently per loop, must keep it stable."""
+    from toolbox.analysis.margins import disk_gain_interval, is_stable
+
+    items = []
+    poles = np.linalg.eigvals(ss.closed_loop_a())
+    from toolbox.analysis.margins import unstable
+
+    bad = unstable(poles, ss.is_discrete)
+    if bad.size:  # not a self-check failure: the stability requirement reports it
+        return SelfCheck((CheckItem("closed loop", True, "unstable (poles " + ", ".join(
+            f"{p:.6g}" for p in bad) + "): margins not self-checked"),))
+    if math.isfinite(alpha) and alpha < 2:
+        g_min, g_max = disk_gain_interval(alpha)
+        corners = [(f1, f2) for f1 in (1.01 * g_min, 0.99 * g_max)
+                   for f2 in (1.01 * g_min, 0.99 * g_max)]
+        ok = True
+        for f1, f2 in corners:
+            f = np.diag([f1, f2])
+            a = ss.a - ss.b @ f @ np.linalg.solve(np.eye(2) + ss.d @ f, ss.c)
+            ok = ok and is_stable(a, ss.is_discrete)
+        items.append(CheckItem("multivariable disk margin (poles)", ok,
+                               f"independent loop gains in [{1.01 * g_min:.6g}, "
+                               f"{0.99 * g_max:.6g}]: {'stable' if ok else 'UNSTABLE'}"))
+    # sweep: a denser grid cannot find a larger mu (smaller margin) than the refined peak
+    from toolbox.analysis.margins import frequency_grid
+
+    dense, _ = mimo_disk_margin(ss, frequency_grid(ss, per_decade=1000))
+    ok = alpha <= dense * (1 + 1e-9) and dense - alpha <= 1e-3 * dense
+    items.append(CheckItem("multivariable disk margin (sweep)", ok,
+                           f"analytic {alpha:.6g}, dense sweep {dense:.6g}"))
+    return SelfCheck(tuple(items))
+
+
+# ---- requirements ------------------------------------------------------------------------
+def check_design(design: Design) -> DesignCheck:
+    """Analyse every loop and evaluate every requirement of ``design``."""
+    loops = analyse_loops(design)
+    results: list[RequirementResult] = []
+    for name, la in loops.items():
+        ms = la.implemented
+        n_bad = len(ms.unstable_poles)
+        poles = ", ".join(f"{p:.6g}" for p in ms.unstable_poles)
+        results.append(RequirementResult(f"{name}.implemented.stable", float(n_bad), 0.0,
+                                         n_bad == 0, "unstable poles", "max",
+                                         f"unstable poles {poles}" if n_bad else ""))
+        fails = la.selfcheck_failures()
+        results.append(RequirementResult(f"{name}.selfcheck", float(len(fails)), 0.0,
+                                         not fails, "disagreements", "max", "; ".join(fails)))
+    req: Requirements | None = design.requirements
+    if req is not None:
+        for lr in req.loops:
+            la = loops[lr.loop]
+            bases = ("continuous", "implemented") if lr.basis == "both" else (lr.basis,)
+            for basis in bases:
+                ms = la.margin_set(basis)
+                for key, unit in MARGIN_UNITS.items():
+                    limit = getattr(lr, key)
+                    if limit is None or (key == "delay_margin_samples" and basis != "implemented"):
+                        continue
+                    value = _margin_value(ms, key)
+                    passed = ms.stable and value >= limit
+                    detail = "" if ms.stable else "closed loop unstable"
+                    results.append(RequirementResult(f"{lr.loop}.{basis}.{key}", value, limit,
+                                                     passed, unit, "min", detail))
+        if req.scenario is not None:
+            results.extend(_scenario_results(design))
+    return DesignCheck(design.name, str(design.path), loops, results)
+
+
+def _margin_value(ms: MarginSet, key: str) -> float:
+    if key == "delay_margin_samples":
+        return float(ms.delay_margin_samples)
+    if key == "gain_margin_db":
+        return ms.gain_margin_db
+    return float(getattr(ms, key))
+
+
+def _scenario_results(design: Design) -> list[RequirementResult]:
+    from toolbox.run import run_design
+
+    req = design.requirements.scenario
+    ref = design.reference
+    speed = isinstance(ref, (WheelSpeedReference, BodySpeedReference, CarSpeedReference))
+    where = str(design.path)
+    kind = {WheelSpeedReference: "wheel_speed", BodySpeedReference: "body_speed",
+            CarSpeedReference: "speed"}.get(type(ref), "position")
+    for key in ("max_overshoot_pct", "settling_time_s", "steady_state_error"):
+        if getattr(req, key) is not None and not speed:
+            raise DesignError(where, f"requirements.scenario.{key}",
+                              f"applies to speed scenarios ({', '.join(SPEED_SCENARIOS)}), not "
+                              "to a position scenario")
+    if req.final_position_error_m is not None and speed:
+        raise DesignError(where, "requirements.scenario.final_position_error_m",
+                          f"applies to position scenarios, not to scenario.kind = {kind!r}")
+    result = run_design(design)
+    ok_run = result.status.ok
+    note = "" if ok_run else result.status.message
+    out: list[RequirementResult] = []
+
+    def add(key: str, value: float, limit: float, unit: str) -> None:
+        passed = ok_run and math.isfinite(value) and value <= limit
+        out.append(RequirementResult(f"scenario.{key}", value, limit, passed, unit, "max", note))
+
+    if speed:
+        metrics = step_metrics(result, design, req.settling_band_pct)
+        if req.max_overshoot_pct is not None:
+            add("max_overshoot_pct", metrics["overshoot_pct"], req.max_overshoot_pct, "%")
+        if req.settling_time_s is not None:
+            add("settling_time_s", metrics["settling_time_s"], req.settling_time_s, "s")
+        if req.steady_state_error is not None:
+            add("steady_state_error", metrics["steady_state_error"], req.steady_state_error,
+                metrics["unit"])
+    if req.final_position_error_m is not None:
+        tx, ty = _final_target(ref)
+        err = math.hypot(result.final("x") - tx, result.final("y") - ty)
+        add("final_position_error_m", err, req.final_position_error_m, "m")
+    if req.odometry_error_m is not None:
+        err = math.hypot(result.final("x") - result.final("x_odo"),
+                         result.final("y") - result.final("y_odo"))
+        add("odometry_error_m", err, req.odometry_error_m, "m")
+    return out
+
+
+def speed_channels(design: Design) -> list[tuple[str, str]]:
+    """(signal, reference) pairs of a speed scenario, in the simulation result's names."""
+    ref = design.reference
+    if isinstance(ref, WheelSpeedReference):
+        return [("v_left_true", "v_left_ref"), ("v_right_true", "v_right_ref")]
+    if isinstance(ref, BodySpeedReference):
+        return [("v", "v_ref"), ("omega", "omega_ref")]
+    return [("v", "v_ref")]
+
+
+def step_metrics(result, design: Design, band_pct: float = 2.0) -> dict:
+    """Overshoot [%], settling time [s] into +-band_pct of the final reference, final error."""
+    t = result.t
+    overshoot, settling, sse = 0.0, 0.0, 0.0
+    for sig, refname in speed_channels(design):
+        y, r = result[sig], result[refname]
+        target = float(r[-1])
+        sse = max(sse, abs(float(y[-1]) - target))
+        if target == 0:
+            continue
+        sign = math.copysign(1.0, target)
+        overshoot = max(overshoot, 100 * max(0.0, (np.nanmax(sign * y) - abs(target))
+                                             / abs(target)))
+        outside = np.flatnonzero(np.abs(y - target) > band_pct / 100 * abs(target))
+        if outside.size and outside[-1] == len(y) - 1:
+            settling = math.inf
+        elif outside.size:
+            settling = max(settling, float(t[outside[-1] + 1]))
+    unit = "m/s" if not isinstance(design.reference, BodySpeedReference) else "m/s or rad/s"
+    return {"overshoot_pct": overshoot, "settling_time_s": settling, "steady_state_error": sse,
+            "unit": unit}
+
+
+def _final_target(ref) -> tuple[float, float]:
+    if isinstance(ref, (PointReference, LineReference)):
+        return ref.target
+    if isinstance(ref, PathReference):
+        return ref.points[-1]
+    raise DesignError("", "scenario", "has no final target")
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def _fmt(x: float) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:.4g}"
+

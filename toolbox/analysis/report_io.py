@@ -1,0 +1,94 @@
+"""Output of ``toolbox check``: the text table, JUnit XML and JSON, from ``DesignCheck``s."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from toolbox.analysis.check import DesignCheck, _fmt
+from toolbox.errors import ToolboxError
+
+
+def collect_design_files(paths: list[str]) -> list[Path]:
+    """Files as given, folders searched recursively for ``*.toml`` (sorted); none is an error."""
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            out.extend(sorted(p.rglob("*.toml")))
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise ToolboxError(f"{p}: no such file or folder")
+    if not out:
+        raise ToolboxError(f"no design files (*.toml) in {', '.join(paths)}")
+    return out
+
+
+def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
+    lines = []
+    width = max([40] + [len(r.name) for c in results for r in c.requirements])
+    for check in results:
+        lines.append(f"{check.name} ({check.path}): {'PASS' if check.passed else 'FAIL'}")
+        if not quiet:
+            for name, la in check.loops.items():
+                for basis in ("implemented", "continuous"):
+                    text = margin_summary(la.margin_set(basis))
+                    lines.append(f"  loop {name:11s} {basis:11s} {text}")
+        lines.append(f"  {'requirement':{width}s} {'value':>12s} {'limit':>12s}  unit     pass")
+        for r in check.requirements:
+            if quiet and r.passed:
+                continue
+            rel = ">=" if r.sense == "min" else "<="
+            lines.append(f"  {r.name:{width}s} {_fmt(r.value):>12s} {rel}{_fmt(r.limit):>10s}  "
+                         f"{r.unit:8s} {'yes' if r.passed else 'NO'}")
+            if not r.passed and r.detail:
+                lines.append(f"      {r.detail}")
+    n_fail = sum(len(c.failures()) for c in results)
+    n_all = sum(len(c.requirements) for c in results)
+    lines.append(f"{len(results)} design(s), {n_all} requirement(s), {n_fail} failed")
+    return "\n".join(lines)
+
+
+def margin_summary(m) -> str:
+    """One line of margins: GM, PM, delay, modulus, disk (infinite as inf)."""
+    if not m.stable:
+        return "UNSTABLE, poles " + ", ".join(f"{p:.4g}" for p in m.unstable_poles)
+    gm = "inf" if math.isinf(m.gain_margin) else \
+        f"{m.gain_margin_db:.3g} dB @ {m.phase_crossover_rad_s:.4g} rad/s"
+    pm = "none" if math.isinf(m.phase_margin_deg) else \
+        f"{m.phase_margin_deg:.3g} deg @ {m.gain_crossover_rad_s:.4g} rad/s"
+    dm = f"{m.delay_margin_s:.3g} s"
+    if m.discrete and math.isfinite(m.delay_margin_s):
+        dm += f" ({m.delay_margin_samples:.3g} samples)"
+    return f"GM {gm}, PM {pm}, delay {dm}, modulus {m.modulus_margin:.3g}, " \
+           f"disk {m.disk_margin:.3g}"
+
+
+def junit_xml(results: list[DesignCheck]) -> str:
+    suites = ET.Element("testsuites", name="toolbox check")
+    for check in results:
+        fails = check.failures()
+        suite = ET.SubElement(suites, "testsuite", name=check.name,
+                              tests=str(len(check.requirements)), failures=str(len(fails)),
+                              errors="0", file=check.path)
+        for r in check.requirements:
+            case = ET.SubElement(suite, "testcase", classname=check.name, name=r.name)
+            if not r.passed:
+                fail = ET.SubElement(case, "failure", message=r.message, type="requirement")
+                fail.text = r.message
+    ET.indent(suites)
+    return ET.tostring(suites, encoding="unicode", xml_declaration=True) + "\n"
+
+
+def json_text(results: list[DesignCheck]) -> str:
+    doc = {"passed": all(c.passed for c in results), "designs": [c.to_json() for c in results]}
+    return json.dumps(doc, indent=2, allow_nan=False, default=_json_default) + "\n"
+
+
+def _json_default(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    raise TypeError(f"not JSON serialisable: {x!r}")

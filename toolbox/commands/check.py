@@ -1,0 +1,41 @@
+"""``toolbox check [PATH ...] [--junit FILE] [--json FILE]``: the CI gate.
+
+Exit 0 when every requirement of every design holds, 1 when any fails (an unstable loop or a
+self-check disagreement is a failure too), 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("paths", nargs="*", default=["designs"], metavar="PATH",
+                        help="design files or folders (searched recursively for *.toml); "
+                             "default: designs/")
+    parser.add_argument("--junit", metavar="FILE", help="write JUnit XML (one test case per "
+                        "requirement)")
+    parser.add_argument("--json", metavar="FILE", help="write margins and results as JSON")
+    parser.add_argument("--quiet", action="store_true", help="print failures and the summary only")
+
+
+def run(args: argparse.Namespace) -> int:
+    from toolbox.analysis.check import check_design
+    from toolbox.analysis.report_io import (
+        collect_design_files,
+        format_table,
+        json_text,
+        junit_xml,
+    )
+    from toolbox.design import load_design
+    from toolbox.outputs import atomic_write_text
+
+    files = collect_design_files(args.paths)
+    designs = [load_design(f) for f in files]  # any bad file: exit 2 before any output
+    results = [check_design(d) for d in designs]
+    print(format_table(results, quiet=args.quiet))
+    if args.junit:
+        atomic_write_text(args.junit, junit_xml(results))
+    if args.json:
+        atomic_write_text(args.json, json_text(results))
+    return 0 if all(r.passed for r in results) else 1
