@@ -30,6 +30,10 @@ def run_design(design: Design, *, integrator: str | None = None,
     meta = {"design": design.name, "path": str(design.path),
             "integrator": loop.integrator, "encoder": loop.encoder_mode if
             design.kind == "diffdrive" else "none (true pose and speed)", "mode": design.mode}
+    from toolbox.mpc import simulate_mpc, uses_mpc  # the design may select its MPC (issue 4)
+
+    if uses_mpc(design):
+        return simulate_mpc(design, meta=meta, **changes)
     return simulate(loop, design.simulation.duration, meta=meta)
 
 

@@ -9,6 +9,7 @@
     qp_solver = "hpipm"     # "hpipm" | "qrqp"
     substeps = 2            # RK4 steps per sample in the prediction
     max_iterations = 20     # sqp / ipopt iteration cap per sample
+    jit = false             # rti: compile the QP data to C (needs a C compiler; seconds)
     [control.mpc.weights]   # position, speed, torque; omega (diffdrive);
                             # steering, steering_rate (ackermann)
     [control.mpc.terminal]  # position, speed; omega (diffdrive)
@@ -51,6 +52,7 @@ def parse_mpc(table: Table, kind: str, dt: float) -> MpcSettings:
     qp_solver = table.string("qp_solver", "hpipm", QP_SOLVERS)
     substeps = table.integer("substeps", 2, minimum=1)
     max_iterations = table.integer("max_iterations", 20, minimum=1)
+    jit = table.boolean("jit", False)
     weights = MpcWeights(**_weights(table.table("weights"), table, "weights",
                                     STAGE_KEYS, kind, MpcWeights()))
     terminal = MpcTerminal(**_weights(table.table("terminal"), table, "terminal",
@@ -61,7 +63,8 @@ def parse_mpc(table: Table, kind: str, dt: float) -> MpcSettings:
     table.finish()
     return MpcSettings(horizon=horizon, period=steps * dt, limits=limits, weights=weights,
                        terminal=terminal, solver=solver, qp_solver=qp_solver,
-                       substeps=substeps, max_iterations=max_iterations, active=active)
+                       substeps=substeps, max_iterations=max_iterations, active=active,
+                       jit=jit)
 
 
 def _weights(t: Table | None, parent: Table, name: str, keys: dict, kind: str,

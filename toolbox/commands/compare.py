@@ -1,0 +1,48 @@
+"""``toolbox compare DESIGN [--json FILE] [--plot PATH]``: polar+PID vs MPC side by side."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("design", help="design file (TOML) with [control.polar] and "
+                        "[control.mpc]")
+    parser.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
+    parser.add_argument("--plot", metavar="PATH",
+                        help="write the XY plot to PATH (PNG or SVG) and the time histories "
+                        "beside it, as <stem>_time<suffix>")
+    parser.add_argument("--tolerance", type=float, default=0.01, metavar="M",
+                        help="distance to the target counted as reached [m] (default 0.01)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import math
+    from pathlib import Path
+
+    from toolbox.compare import compare_design
+    from toolbox.design import load_design
+    from toolbox.errors import ToolboxError
+    from toolbox.outputs import atomic_write_text
+
+    if not (args.tolerance > 0 and math.isfinite(args.tolerance)):
+        raise ToolboxError(f"--tolerance must be finite and > 0, got {args.tolerance!r}")
+    plot = Path(args.plot) if args.plot else None
+    for out in (Path(args.json) if args.json else None, plot):
+        if out is not None and str(out.parent) and not out.parent.is_dir():
+            raise ToolboxError(f"{out}: the folder {out.parent} does not exist")
+    if plot is not None and plot.suffix.lower() not in (".png", ".svg"):
+        raise ToolboxError(f"{plot}: plot files must end in .png or .svg")
+    design = load_design(args.design)
+    comparison = compare_design(design, tolerance=args.tolerance)
+    print(comparison.table())
+    if args.json:
+        atomic_write_text(args.json, json.dumps(comparison.to_json(), indent=2) + "\n")
+    if plot is not None:
+        from toolbox.plotting import save_figure
+
+        figures = comparison.figures()
+        save_figure(figures["xy"], plot)
+        save_figure(figures["time"], plot.with_name(f"{plot.stem}_time{plot.suffix}"))
+    return 0

@@ -1,0 +1,195 @@
+"""The MPC as an external controller of the simulator, and its closed loop from a design.
+
+Per sample (every ``settings.period`` s): read what the polar controller reads (odometry pose
+and measured wheel speeds for the differential drive; true pose and speed for the Ackermann
+car, which has no encoders), evaluate the reference over the horizon, solve (RTI by default)
+from the shifted previous solution, apply the first input. If the solve fails or is not
+finite, the previous plan is used (its next input, shifted), and once that plan is used up the
+polar controller over the speed PID takes over; every sample logs its solve time, iterations,
+status and which of the three acted.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from toolbox.closedloop import ClosedLoop, ExternalCommand
+from toolbox.mpc.fallback import PolarFallback
+from toolbox.mpc.horizon import HorizonReference
+from toolbox.mpc.ocp import Ocp
+from toolbox.mpc.rti import NlpSolver, RtiSolver, SolveOutcome, make_solver
+from toolbox.mpc.settings import MpcSettings
+
+PRIME_ITERATIONS = 30  # RTI iterations at the start state before the loop runs
+TWO_PI = 2 * math.pi
+
+
+@dataclass(frozen=True)
+class MpcState:
+    """Between samples: the warm start, the last good plan and its age, the last command,
+    the fallback's state, and the running counts of fallbacks."""
+
+    w: np.ndarray
+    plan: np.ndarray | None
+    plan_age: int
+    last_u: np.ndarray
+    fallback_state: np.ndarray
+    shift_count: int = 0
+    polar_count: int = 0
+
+
+class MpcController:
+    """Nonlinear MPC for ``loop`` (a ``ClosedLoop`` with external commands).
+
+    ``solver`` defaults to the one the settings ask for; tests may pass another object with
+    the same ``solve(w, x0, ref) -> SolveOutcome``.
+    """
+
+    def __init__(self, loop: ClosedLoop, settings: MpcSettings, fallback: PolarFallback,
+                 solver: RtiSolver | NlpSolver | Any = None) -> None:
+        self.loop = loop
+        self.settings = settings
+        self.ocp = Ocp(loop.robot.nominal, settings)
+        self.solver = make_solver(self.ocp) if solver is None else solver
+        self.fallback = fallback
+        self.period_steps = settings.period_steps(loop.dt)
+        self.horizon = HorizonReference(loop.reference, loop.start, loop.dt, settings.horizon,
+                                        self.period_steps)
+        self.kind = loop.kind
+        self._u0 = self.ocp.u_index(0)
+        lim = settings.limits.torque
+        self._limits = np.array([lim, self.ocp.steering_limit if self.kind == "ackermann"
+                                 else lim])
+        self._fallback0 = fallback.initial_state()
+        self._cost = self.ocp.cost()
+        if self.kind == "diffdrive":
+            self._wheelbase = loop.robot.nominal.encoder_wheelbase
+        rate = settings.limits.steering_rate
+        self._rate_step = rate * settings.period if self.ocp.ng else None
+
+    # ---- measurements ---------------------------------------------------------------------
+    def measure(self, obs: dict[str, float], last_u: np.ndarray, heading_near: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x0 for the prediction, pose, measured speeds as the fallback wants them).
+
+        The heading is unwrapped to within pi of ``heading_near`` (odometry wraps it to
+        [-pi, pi); the plan's heading is continuous)."""
+        if self.kind == "ackermann":
+            theta, v = obs["theta"], obs["v"]
+            theta += TWO_PI * round((heading_near - theta) / TWO_PI)
+            values = (obs["x"], obs["y"], theta, v, last_u[1])[: self.ocp.nx]
+            x0 = np.array(values)
+            return x0, x0[:3], np.array((v, 0.0))
+        theta = obs["theta_odo"]
+        theta += TWO_PI * round((heading_near - theta) / TWO_PI)
+        vl, vr = obs["v_left_meas"], obs["v_right_meas"]
+        x0 = np.array((obs["x_odo"], obs["y_odo"], theta, (vl + vr) / 2,
+                       (vr - vl) / self._wheelbase))
+        return x0, x0[:3], np.array((vl, vr))
+
+    def rollout_guess(self, x0: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """A first guess: the polar fallback driving the nominal model over the horizon.
+
+        From rest the all-zero guess can be a stationary point of the problem (a target
+        straight to the side: moving forward or back changes the distance only to second
+        order, and steering acts only once the robot moves); the polar plan breaks that tie.
+        It is a candidate only: ``prime`` keeps whichever start ends cheaper."""
+        ocp = self.ocp
+        w = ocp.initial_guess(x0)
+        x, fb = x0.copy(), self.fallback.initial_state()
+        for k in range(ocp.horizon):
+            v = x[3]
+            if self.kind == "ackermann":
+                measured = np.array((v, 0.0))
+            else:
+                half = x[4] * self._wheelbase / 2
+                measured = np.array((v - half, v + half))
+            u, fb = self.fallback.step(fb, x[:3], measured, ref[3 * k: 3 * k + 2])
+            u = np.clip(u, -self._limits, self._limits)
+            w[ocp.u_index(k)] = u
+            x = np.asarray(ocp.step(x, u)).ravel()
+            w[ocp.x_index(k + 1)] = x
+        return w
+
+    def initial_state(self) -> MpcState:
+        """Warm start from the start state: the polar rollout, then a few solves before the
+        loop starts, so that neither a cold start nor the solver's first-call transient
+        happens inside it."""
+        obs = dict(zip(self.loop.state_names, self.loop.initial_state().tolist(), strict=True))
+        u0 = np.zeros(self.ocp.nu)
+        x0, pose, _ = self.measure(obs, u0)
+        ref = self.horizon.evaluate(obs, pose)
+        w = self.prime(x0, ref)
+        return MpcState(w=w, plan=None, plan_age=0, last_u=u0,
+                        fallback_state=self.fallback.initial_state())
+
+    def prime(self, x0: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """The better (lower cost) of two warm starts, each refined by a few solves: every
+        stage at x0 with zero inputs, and the polar rollout (see ``rollout_guess``)."""
+        rounds = 1 if isinstance(self.solver, NlpSolver) else PRIME_ITERATIONS
+        best, best_cost = None, math.inf
+        for w in (self.ocp.initial_guess(x0), self.rollout_guess(x0, ref)):
+            for _ in range(rounds):
+                out = self.solver.solve(w, x0, ref)
+                if out.ok:
+                    w = out.w
+            cost = float(self._cost(w, ref))
+            if cost < best_cost:
+                best, best_cost = w, cost
+        return best if best is not None else self.ocp.initial_guess(x0)
+
+    # ---- one sample -----------------------------------------------------------------------
+    def command(self, state: MpcState, t: float, obs: dict[str, float]
+                ) -> tuple[np.ndarray, MpcState, dict[str, Any]]:
+        start = time.perf_counter()
+        guess = state.w
+        x0, pose, measured = self.measure(obs, state.last_u, float(guess[2]))
+        ref = self.horizon.evaluate(obs, pose)
+        out: SolveOutcome = self.solver.solve(guess, x0, ref)
+        info: dict[str, Any] = {"solve_time_s": out.solve_time, "iterations": out.iterations,
+                                "status": out.status}
+        fb_state = state.fallback_state
+        shifts, polars = state.shift_count, state.polar_count
+        if out.ok:
+            u = out.w[self._u0]
+            w, plan, age, fb_state = self.ocp.shift(out.w), out.w, 0, self._fallback0
+            info["source"] = "mpc"
+        elif state.plan is not None and state.plan_age + 1 < self.settings.horizon:
+            age = state.plan_age + 1
+            plan = state.plan
+            u = plan[self.ocp.u_index(age)]
+            w, shifts = self.ocp.shift(state.w), shifts + 1
+            info["source"] = "shifted_plan"
+        else:
+            u, fb_state = self.fallback.step(state.fallback_state, pose, measured, ref[0:2])
+            w, plan, age, polars = self.ocp.initial_guess(x0), None, 0, polars + 1
+            info["source"] = "polar"
+        u = self._clip(np.asarray(u, dtype=float), state.last_u)
+        new = MpcState(w, plan, age, u, fb_state, shifts, polars)
+        info["step_time_s"] = time.perf_counter() - start
+        return u, new, info
+
+    def _clip(self, u: np.ndarray, last: np.ndarray) -> np.ndarray:
+        """Every command within its limits, whoever computed it (the fallbacks too)."""
+        u = np.minimum(np.maximum(u, -self._limits), self._limits)
+        if self._rate_step is not None:
+            u[1] = min(max(u[1], last[1] - self._rate_step), last[1] + self._rate_step)
+        return u
+
+    @property
+    def external(self) -> ExternalCommand:
+        return external_command(self.kind, self.settings, self.ocp.steering_limit)
+
+
+def external_command(kind: str, settings: MpcSettings, steering_limit: float
+                     ) -> ExternalCommand:
+    """The loop's external inputs for the MPC, saturated at the MPC's limits."""
+    lim = settings.limits.torque
+    if kind == "ackermann":
+        return ExternalCommand(("tau", "steering"), (lim, steering_limit))
+    return ExternalCommand(("tau_left", "tau_right"), (lim, lim))

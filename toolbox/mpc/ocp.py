@@ -1,0 +1,263 @@
+"""The MPC's optimal control problem, discretised by multiple shooting.
+
+Prediction model: ``toolbox.dynamics`` with the NOMINAL parameters, integrated by the same RK4
+(``toolbox.integrators.rk4``) over one MPC period T in ``substeps`` steps, the input held.
+States of the prediction:
+- Ackermann: (x, y, theta, v), and delta_prev (the steering applied in the previous sample)
+  when a steering-rate cost or limit is set: the rate then keeps the stage structure;
+- differential drive: (x, y, theta, v, omega); the encoder-wheel angles of ``dynamics.py`` do
+  not act on the motion and are dropped (the function is called with them at zero).
+Decision vector, stage by stage as HPIPM needs it: w = [x_0, u_0, x_1, u_1, ..., x_N].
+Reference per stage k = 0..N: (x_ref, y_ref, v_ref).
+The cost is 0.5 |r(w)|^2 with the residuals r of ``settings.py``'s cost, so that the
+Gauss-Newton Hessian J'J (J = dr/dw) is positive semidefinite and needs no second derivatives
+(it drops the residuals' and the dynamics' curvature).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from toolbox.dynamics import (
+    ackermann_dynamics,
+    ackermann_param_vector,
+    diffdrive_dynamics,
+    diffdrive_param_vector,
+)
+from toolbox.integrators import rk4
+from toolbox.mpc.settings import MpcSettings
+from toolbox.params import AckermannParams, DiffDriveParams
+
+NREF = 3  # x_ref, y_ref, v_ref per stage
+REGULARIZATION = 1e-8  # added to the Gauss-Newton Hessian: keeps the QP strictly convex
+
+
+@dataclass(frozen=True)
+class Ocp:
+    """The discretised problem for one robot (nominal parameters) and one settings set."""
+
+    nominal: DiffDriveParams | AckermannParams
+    settings: MpcSettings
+
+    @property
+    def kind(self) -> str:
+        return "diffdrive" if isinstance(self.nominal, DiffDriveParams) else "ackermann"
+
+    @property
+    def horizon(self) -> int:
+        return self.settings.horizon
+
+    @property
+    def has_previous_steering(self) -> bool:
+        """Ackermann with a steering-rate cost or limit: the state carries delta_prev."""
+        lim, w = self.settings.limits, self.settings.weights
+        return self.kind == "ackermann" and (math.isfinite(lim.steering_rate)
+                                             or w.steering_rate > 0)
+
+    @property
+    def nx(self) -> int:
+        if self.kind == "ackermann":
+            return 5 if self.has_previous_steering else 4
+        return 5
+
+    @property
+    def nu(self) -> int:
+        return 2
+
+    @property
+    def nw(self) -> int:
+        return self.horizon * (self.nx + self.nu) + self.nx
+
+    @property
+    def ng(self) -> int:
+        """General (non-dynamic) constraints per stage 0..N-1: the steering rate."""
+        return 1 if self.kind == "ackermann" and math.isfinite(self.rate_limit) else 0
+
+    @property
+    def rate_limit(self) -> float:
+        return self.settings.limits.steering_rate
+
+    @property
+    def steering_limit(self) -> float:
+        lim = self.settings.limits.steering
+        if self.kind != "ackermann":
+            return math.inf
+        return self.nominal.steering_limit if lim is None else lim
+
+    # ---- index helpers on w --------------------------------------------------------------
+    def x_index(self, k: int) -> slice:
+        start = k * (self.nx + self.nu)
+        return slice(start, start + self.nx)
+
+    def u_index(self, k: int) -> slice:
+        start = k * (self.nx + self.nu) + self.nx
+        return slice(start, start + self.nu)
+
+    def states(self, w: np.ndarray) -> np.ndarray:
+        """(N+1, nx) predicted states of a decision vector."""
+        return np.array([w[self.x_index(k)] for k in range(self.horizon + 1)])
+
+    def inputs(self, w: np.ndarray) -> np.ndarray:
+        """(N, nu) planned inputs of a decision vector."""
+        return np.array([w[self.u_index(k)] for k in range(self.horizon)])
+
+    def shift(self, w: np.ndarray) -> np.ndarray:
+        """Warm start for the next sample: drop stage 0, repeat the last input and state."""
+        return w[self._shift_index]
+
+    @cached_property
+    def _shift_index(self) -> np.ndarray:
+        stage, nw, nx, nu = self.nx + self.nu, self.nw, self.nx, self.nu
+        return np.r_[stage:nw, nw - nx - nu:nw - nx, nw - nx:nw]
+
+    def initial_guess(self, x0: np.ndarray) -> np.ndarray:
+        """Every stage at x0, every input zero."""
+        w = np.zeros(self.nw)
+        for k in range(self.horizon + 1):
+            w[self.x_index(k)] = x0
+        return w
+
+    # ---- model ----------------------------------------------------------------------------
+    @cached_property
+    def step(self) -> ca.Function:
+        """F(x[5], u[2]) -> x_next[5] over one MPC period, nominal parameters."""
+        x = ca.SX.sym("x", self.nx)
+        u = ca.SX.sym("u", self.nu)
+        t, m = self.settings.period, self.settings.substeps
+        if self.kind == "ackermann":
+            core = rk4(ackermann_dynamics(), x[0:4], u, ackermann_param_vector(self.nominal),
+                       t, m)
+            x_next = ca.vertcat(core, u[1]) if self.has_previous_steering else core
+        else:
+            full = diffdrive_dynamics()
+            xs = ca.SX.sym("xs", 5)
+            us = ca.SX.sym("us", 2)
+            ps = ca.SX.sym("ps", full.size1_in(2))
+            # the wheel angles do not act on the motion: evaluate with them at zero, keep 0..4
+            f5 = ca.Function("f5", [xs, us, ps], [full(ca.vertcat(xs, 0, 0), us, ps)[0:5]])
+            x_next = rk4(f5, x, u, diffdrive_param_vector(self.nominal), t, m)
+        return ca.Function("mpc_step", [x, u], [x_next], ["x", "u"], ["x_next"])
+
+    # ---- bounds ---------------------------------------------------------------------------
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds on w; x_0 is left free here (fixed by the measurement)."""
+        lim = self.settings.limits
+        lo = np.full(self.nw, -np.inf)
+        hi = np.full(self.nw, np.inf)
+        tau = lim.torque
+        if self.kind == "ackermann":
+            u_lo, u_hi = [-tau, -self.steering_limit], [tau, self.steering_limit]
+        else:
+            u_lo, u_hi = [-tau, -tau], [tau, tau]
+        for k in range(self.horizon):
+            lo[self.u_index(k)], hi[self.u_index(k)] = u_lo, u_hi
+        for k in range(1, self.horizon + 1):
+            xi = self.x_index(k)
+            lo[xi.start + 3], hi[xi.start + 3] = lim.speed_min, lim.speed_max
+            if self.kind == "diffdrive":
+                lo[xi.start + 4], hi[xi.start + 4] = -lim.omega, lim.omega
+        return lo, hi
+
+    # ---- symbolic problem -----------------------------------------------------------------
+    def _split(self, w):
+        xs = [w[self.x_index(k)] for k in range(self.horizon + 1)]
+        us = [w[self.u_index(k)] for k in range(self.horizon)]
+        return xs, us
+
+    def residuals(self, w, ref):
+        """Least-squares residuals r(w) of the cost (0.5 |r|^2), ``ref`` is (N+1)*3 flat."""
+        s = self.settings
+        wt, term = s.weights, s.terminal
+        xs, us = self._split(w)
+        parts = []
+        for k in range(self.horizon + 1):
+            x = xs[k]
+            xr, yr, vr = ref[NREF * k], ref[NREF * k + 1], ref[NREF * k + 2]
+            last = k == self.horizon
+            wp = term.position if last else wt.position
+            wv = term.speed if last else wt.speed
+            parts += [_r(wp, x[0] - xr), _r(wp, x[1] - yr), _r(wv, x[3] - vr)]
+            if self.kind == "diffdrive":
+                parts.append(_r(term.omega if last else wt.omega, x[4]))
+            if last:
+                break
+            u = us[k]
+            parts += [_r(wt.torque, u[0])]
+            if self.kind == "diffdrive":
+                parts.append(_r(wt.torque, u[1]))
+            else:
+                parts.append(_r(wt.steering, u[1]))
+                if self.has_previous_steering:
+                    parts.append(_r(wt.steering_rate, (u[1] - x[4]) / s.period))
+        # 0.5 |r|^2 = sum of w e^2 needs r = sqrt(2 w) e
+        return ca.vertcat(*parts)
+
+    def constraints(self, w):
+        """Stage-ordered [gap_0, lincon_0, gap_1, ...]: gaps F(x_k, u_k) - x_{k+1} = 0 and
+        the steering-rate rows u_k[1] - delta_prev_k (bounded by rate * T)."""
+        xs, us = self._split(w)
+        rows = []
+        for k in range(self.horizon):
+            rows.append(self.step(xs[k], us[k]) - xs[k + 1])
+            if self.ng:
+                rows.append(us[k][1] - xs[k][4])
+        return ca.vertcat(*rows)
+
+    def constraint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = [], []
+        band = self.rate_limit * self.settings.period if self.ng else 0.0
+        for _ in range(self.horizon):
+            lo += [0.0] * self.nx
+            hi += [0.0] * self.nx
+            if self.ng:
+                lo.append(-band)
+                hi.append(band)
+        return np.array(lo), np.array(hi)
+
+    @cached_property
+    def qp_data(self) -> ca.Function:
+        """Gauss-Newton QP at w (with x_0 replaced by the measurement) in the step dw:
+        (w, x0, ref) -> (w0, H, g, A, lba, uba, lbx, ubx)."""
+        w = ca.SX.sym("w", self.nw)
+        x0 = ca.SX.sym("x0", self.nx)
+        ref = ca.SX.sym("ref", NREF * (self.horizon + 1))
+        w0 = ca.vertcat(x0, w[self.nx:])
+        wl = ca.SX.sym("wl", self.nw)
+        r = self.residuals(wl, ref)
+        jac = ca.jacobian(r, wl)
+        hess = ca.mtimes(jac.T, jac) + REGULARIZATION * ca.SX.eye(self.nw)
+        grad = ca.mtimes(jac.T, r)
+        c = self.constraints(wl)
+        a = ca.jacobian(c, wl)
+        lin = ca.Function("lin", [wl, ref], [hess, grad, a, c])
+        h, g, a_, c_ = lin(w0, ref)
+        c_lo, c_hi = self.constraint_bounds()
+        lo, hi = self.bounds()
+        lbx = ca.vertcat(ca.DM.zeros(self.nx), lo[self.nx:] - w0[self.nx:])
+        ubx = ca.vertcat(ca.DM.zeros(self.nx), hi[self.nx:] - w0[self.nx:])
+        return ca.Function(
+            "qp_data", [w, x0, ref], [w0, h, g, a_, c_lo - c_, c_hi - c_, lbx, ubx],
+            ["w", "x0", "ref"], ["w0", "h", "g", "a", "lba", "uba", "lbx", "ubx"])
+
+    def nlp(self) -> dict:
+        """The NLP for IPOPT: {'x': w, 'p': ref, 'f', 'g'}; x_0 is fixed through its bounds."""
+        w = ca.SX.sym("w", self.nw)
+        ref = ca.SX.sym("ref", NREF * (self.horizon + 1))
+        r = self.residuals(w, ref)
+        return {"x": w, "p": ref, "f": 0.5 * ca.sumsqr(r), "g": self.constraints(w)}
+
+    def cost(self) -> ca.Function:
+        """(w, ref) -> 0.5 |r|^2, for reports and tests."""
+        w = ca.SX.sym("w", self.nw)
+        ref = ca.SX.sym("ref", NREF * (self.horizon + 1))
+        return ca.Function("cost", [w, ref], [0.5 * ca.sumsqr(self.residuals(w, ref))])
+
+
+def _r(weight: float, error):
+    """Residual whose 0.5 r^2 is weight * error^2."""
+    return math.sqrt(2.0 * weight) * error

@@ -1,0 +1,79 @@
+"""Settings of the nonlinear MPC, as read from a design's ``[control.mpc]`` section.
+
+Units: SI, radians inside (the design file gives angles in degrees, ``*_deg`` keys). The stage
+cost per MPC sample is
+    w.position |p - p_ref|^2 + w.speed (v - v_ref)^2 + w.omega omega^2 (differential drive)
+    + w.torque |tau|^2 + w.steering delta^2 + w.steering_rate ((delta - delta_prev) / T)^2
+and the terminal cost ``terminal.position |p_N - p_ref|^2 + terminal.speed (v_N - v_ref)^2
++ terminal.omega omega_N^2``. Weights are in 1/(unit of the term)^2, e.g. 1/m^2 for position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+SolverKind = Literal["rti", "sqp", "ipopt"]
+QpSolverKind = Literal["hpipm", "qrqp"]
+SOLVERS: tuple[str, ...] = ("rti", "sqp", "ipopt")
+QP_SOLVERS: tuple[str, ...] = ("hpipm", "qrqp")
+
+
+@dataclass(frozen=True)
+class MpcWeights:
+    """Stage-cost weights (all >= 0)."""
+
+    position: float = 100.0       # 1/m^2
+    speed: float = 1.0            # s^2/m^2, on v - v_ref
+    omega: float = 0.1            # s^2/rad^2 (differential drive only)
+    torque: float = 0.001         # 1/(N m)^2, on every torque command
+    steering: float = 0.1         # 1/rad^2 (Ackermann only)
+    steering_rate: float = 0.0    # s^2/rad^2 (Ackermann only)
+
+
+@dataclass(frozen=True)
+class MpcTerminal:
+    """Terminal-cost weights (all >= 0)."""
+
+    position: float = 10000.0     # 1/m^2
+    speed: float = 10.0           # s^2/m^2
+    omega: float = 1.0            # s^2/rad^2 (differential drive only)
+
+
+@dataclass(frozen=True)
+class MpcLimits:
+    """Constraints: |torque| <= torque [N m] (each wheel for the differential drive);
+    |steering| <= steering [rad] (None: the robot's steering stop); |d steering/dt| <=
+    steering_rate [rad/s]; speed_min <= v <= speed_max [m/s]; |omega| <= omega [rad/s]."""
+
+    torque: float
+    steering: float | None = None
+    steering_rate: float = math.inf
+    speed_min: float = -math.inf
+    speed_max: float = math.inf
+    omega: float = math.inf
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """Horizon N (samples), period T [s] (a multiple of the simulation dt), prediction RK4
+    substeps per sample, the solver, whether the MPC replaces the polar controller
+    (``active``) or is only the alternative that ``toolbox compare`` runs, and whether the QP
+    data are compiled to C (``jit``: about 8x faster QP data, seconds of compiling first)."""
+
+    horizon: int
+    period: float
+    limits: MpcLimits
+    weights: MpcWeights = MpcWeights()
+    terminal: MpcTerminal = MpcTerminal()
+    solver: SolverKind = "rti"
+    qp_solver: QpSolverKind = "hpipm"
+    substeps: int = 2
+    max_iterations: int = 20
+    active: bool = False
+    jit: bool = False
+
+    def period_steps(self, dt: float) -> int:
+        """The MPC period in simulation steps."""
+        return round(self.period / dt)
