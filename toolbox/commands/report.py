@@ -1,0 +1,37 @@
+"""``toolbox report [PATH ...] [--out reports/] [--force] [--jobs N]``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("paths", nargs="*", metavar="PATH", default=["designs"],
+                        help="design files or folders of them (default: designs/)")
+    parser.add_argument("--out", default="reports", metavar="DIR",
+                        help="folder of the reports (default: reports/)")
+    parser.add_argument("--force", action="store_true",
+                        help="redo every report, also those whose inputs have not changed")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="designs reported in parallel (default: up to 2)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from toolbox.errors import ToolboxError
+    from toolbox.report.build import build_reports
+
+    if args.jobs is not None and args.jobs < 1:
+        raise ToolboxError(f"--jobs must be at least 1, got {args.jobs}")
+
+    def progress(done: int, total: int, entry) -> None:
+        what = "unchanged, skipped" if entry.skipped else f"{entry.seconds:.1f} s"
+        print(f"[{done}/{total}] {entry.name}: {entry.status} ({what})", file=sys.stderr,
+              flush=True)
+
+    run_ = build_reports(args.paths, args.out, force=args.force, jobs=args.jobs,
+                         progress=progress)
+    counts = ", ".join(f"{n} {s}" for s, n in sorted(run_.counts.items()))
+    print(f"{run_.index} ({counts})")
+    return 0

@@ -1,0 +1,276 @@
+"""``build_reports``: every design to a page and a results.json, plus the index.
+
+Layout under ``out``: ``index.html``, and per design ``<slug>/report.html`` and
+``<slug>/results.json``. A design whose inputs (content hash, see ``cache.py``) have not changed
+since its last report is skipped unless ``force``. Each file is written atomically, the page
+before the results that carry its input key, and the index last: an interrupted run leaves the
+previous report of each design, never half a page, and never a key without its page.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from toolbox.errors import ToolboxError
+from toolbox.report.cache import PAGE_NAME, RESULTS_NAME, input_key, is_current, read_results
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One design of a run, as the index shows it."""
+
+    name: str
+    slug: str
+    design_file: str
+    status: str
+    status_reason: str
+    kind: str | None
+    date_utc: str
+    skipped: bool = False
+    in_run: bool = True
+    seconds: float = 0.0
+
+    @classmethod
+    def from_results(cls, data: dict, *, skipped: bool, in_run: bool = True,
+                     seconds: float = 0.0) -> Entry:
+        return cls(name=str(data.get("name", data.get("slug", "?"))),
+                   slug=str(data.get("slug", "?")),
+                   design_file=str(data.get("design_file", "")),
+                   status=str(data.get("status", "error")),
+                   status_reason=str(data.get("status_reason", "")),
+                   kind=data.get("kind"),
+                   date_utc=str(data.get("provenance", {}).get("date_utc", "")),
+                   skipped=skipped, in_run=in_run, seconds=seconds)
+
+
+@dataclass(frozen=True)
+class ReportRun:
+    out: Path
+    index: Path
+    entries: tuple[Entry, ...]
+
+    @property
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for e in self.entries:
+            if e.in_run:
+                out[e.status] = out.get(e.status, 0) + 1
+        return out
+
+
+Progress = Callable[[int, int, Entry], None]
+
+
+def find_designs(paths: Iterable[str | Path]) -> list[Path]:
+    """Design files named by ``paths``: files as given, folders searched for ``*.toml``."""
+    found: list[Path] = []
+    for raw in paths:
+        path = Path(raw)
+        if path.is_dir():
+            files = sorted(p for p in path.rglob("*.toml") if p.is_file())
+            if not files:
+                raise ToolboxError(f"{path}: no design files (*.toml) in this folder")
+            found += files
+        elif path.is_file():
+            found.append(path)
+        else:
+            raise ToolboxError(f"{path}: does not exist")
+    unique = list(dict.fromkeys(found))
+    if not unique:
+        raise ToolboxError("no design files given")
+    return unique
+
+
+def slugs_for(paths: Sequence[Path]) -> dict[Path, str]:
+    """A folder name per design: its file stem, prefixed by parent folders where two clash."""
+    slugs: dict[Path, str] = {}
+    depth = {p: 0 for p in paths}
+    while True:
+        for p in paths:
+            parts = p.resolve().with_suffix("").parts
+            slugs[p] = "-".join(parts[len(parts) - 1 - depth[p]:])
+        seen: dict[str, list[Path]] = {}
+        for p, s in slugs.items():
+            seen.setdefault(s, []).append(p)
+        clashes = [ps for ps in seen.values() if len(ps) > 1]
+        if not clashes:
+            return slugs
+        for ps in clashes:
+            for p in ps:
+                depth[p] += 1
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Atomically, readable by all (reports are meant to be served and shared)."""
+    from toolbox.outputs import atomic_write
+
+    def write(tmp: Path) -> None:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.chmod(0o644)
+
+    return atomic_write(path, write)
+
+
+def render_one(path: str, slug: str, key: str, out: str) -> dict:
+    """Collect, render and write one design's page and results (runs in a worker process)."""
+    from toolbox.report.cache import FigureCache
+    from toolbox.report.data import collect
+    from toolbox.report.pages import design_page
+    from toolbox.report.results import results_dict, results_text
+
+    data = collect(Path(path), slug, key)
+    folder = Path(out) / slug
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    html = design_page(data, FigureCache(out))
+    data.seconds["render"] = time.perf_counter() - t0
+    text = results_text(data)
+    write_text(folder / PAGE_NAME, html)
+    write_text(folder / RESULTS_NAME, text)
+    return results_dict(data)
+
+
+def _jobs(jobs: int | None, todo: int) -> int:
+    if jobs is None:
+        jobs = min(2, os.cpu_count() or 1)
+    return max(1, min(jobs, todo))
+
+
+def build_reports(paths: Iterable[str | Path], out: str | Path = "reports", *,
+                  force: bool = False, jobs: int | None = None,
+                  progress: Progress | None = None) -> ReportRun:
+    """Report every design in ``paths`` under ``out``; returns what was done per design."""
+    designs = find_designs(paths)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ToolboxError(f"{out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    slugs = slugs_for(designs)
+    total = len(designs)
+    entries: dict[Path, Entry] = {}
+    todo: list[tuple[Path, str]] = []
+    for path in designs:
+        key = input_key(path)
+        slug = slugs[path]
+        old = None if force else is_current(out / slug / PAGE_NAME, out / slug / RESULTS_NAME,
+                                            key)
+        if old is not None:
+            entries[path] = Entry.from_results(old, skipped=True)
+            if progress:
+                progress(len(entries), total, entries[path])
+        else:
+            todo.append((path, key))
+
+    def done(path: Path, data: dict) -> None:
+        seconds = sum(v for v in data.get("seconds", {}).values() if isinstance(v, float))
+        entries[path] = Entry.from_results(data, skipped=False, seconds=seconds)
+        if progress:
+            progress(len(entries), total, entries[path])
+
+    if todo:
+        from toolbox.report.cache import FigureCache
+
+        FigureCache(out).prune()
+    n_jobs = _jobs(jobs, len(todo))
+    if todo and n_jobs == 1:
+        for path, key in todo:
+            done(path, render_one(str(path), slugs[path], key, str(out)))
+    elif todo:
+        _run_parallel(todo, slugs, out, n_jobs, done)
+
+    ordered = [entries[p] for p in designs]
+    index = write_index(out, ordered)
+    return ReportRun(out=out, index=index, entries=tuple(ordered))
+
+
+def _schedule(todo: list[tuple[Path, str]]) -> list[tuple[Path, str]]:
+    """An order for the workers: the heaviest designs first, and designs whose loops are alike
+    (same robot, inner PIDs and sampling) apart, so that the second one finds the first one's
+    loop figures cached instead of drawing them at the same time in the other worker."""
+    import json
+    import tomllib
+
+    groups: dict[str, list[tuple[int, tuple[Path, str]]]] = {}
+    for item in todo:
+        try:
+            doc = tomllib.loads(item[0].read_text(encoding="utf-8"))
+            control, sim = doc.get("control", {}), doc.get("simulation", {})
+            sig = json.dumps([doc.get("robot"), control.get("wheels"), control.get("speed"),
+                              [sim.get(k) for k in ("dt", "integrator", "substeps")],
+                              doc.get("mode"), doc.get("sensors")], sort_keys=True, default=str)
+            kind = doc.get("robot", {}).get("kind")
+            weight = (5 if kind == "diffdrive" else 1) + ("mpc" in control)
+        except (OSError, ValueError, AttributeError):
+            sig, weight = str(item[0]), 0
+        groups.setdefault(sig, []).append((weight, item))
+    firsts, rest = [], []
+    for members in groups.values():
+        members.sort(key=lambda m: -m[0])
+        firsts.append(members[0])
+        rest += members[1:]
+    return [item for _, item in sorted(firsts, key=lambda m: -m[0])] + \
+        [item for _, item in sorted(rest, key=lambda m: -m[0])]
+
+
+def _render_item(args: tuple[str, str, str, str]) -> tuple[str, dict]:
+    return args[0], render_one(*args)
+
+
+def _worker_init() -> None:
+    """Ctrl-C reaches the whole process group: the main process handles it and stops the
+    workers, which would otherwise each print a traceback.
+
+    The workers also run the closed loops interpreted unless ``WMR_TOOLBOX_COMPILE`` says
+    otherwise: a report's simulations are short, so compiling them (``toolbox/compiled.py``,
+    bit-identical results) costs more than it saves: about 8 s of CPU on a fresh machine,
+    nothing gained once cached.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.environ.setdefault("WMR_TOOLBOX_COMPILE", "0")
+
+
+def _run_parallel(todo: list[tuple[Path, str]], slugs: dict[Path, str], out: Path, n_jobs: int,
+                  done: Callable[[Path, dict], None]) -> None:
+    """Render in ``n_jobs`` worker processes; an interrupt stops the workers at once."""
+    import multiprocessing
+
+    # spawn: the workers start clean (no forked CasADi or BLAS threads from the caller)
+    ctx = multiprocessing.get_context("spawn")
+    items = [(str(p), slugs[p], key, str(out)) for p, key in _schedule(todo)]
+    pool = ctx.Pool(n_jobs, initializer=_worker_init)
+    try:
+        for path, data in pool.imap_unordered(_render_item, items, chunksize=1):
+            done(Path(path), data)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        pool.join()
+        # a worker stopped in the middle of a write leaves its temporary file: remove it (the
+        # file it was replacing was never touched)
+        for folder in {out / slugs[p] for p, _ in todo} | {out / ".figures"}:
+            for tmp in folder.rglob(".*"):
+                if tmp.is_file():
+                    tmp.unlink(missing_ok=True)
+        raise
+    pool.join()
+
+
+def write_index(out: Path, entries: Sequence[Entry]) -> Path:
+    """``out/index.html``: this run's designs, then earlier reports still in ``out``."""
+    from toolbox.report.index import index_page
+
+    slugs = {e.slug for e in entries}
+    others = []
+    for results in sorted(out.glob(f"*/{RESULTS_NAME}")):
+        if results.parent.name in slugs or not (results.parent / PAGE_NAME).is_file():
+            continue
+        data = read_results(results)
+        if data is not None:
+            others.append(Entry.from_results(data, skipped=True, in_run=False))
+    return write_text(out / "index.html", index_page([*entries, *others]))

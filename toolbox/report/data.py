@@ -1,0 +1,144 @@
+"""What a report is made of: the outcome of each stage of one design, computed once.
+
+``collect(path, ...)`` loads, simulates, checks and compares a design; a stage that fails is
+recorded as a ``Failure`` (what failed and why) instead of stopping the report.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from toolbox.errors import ToolboxError
+
+STAGES = ("load", "simulate", "check", "compare")
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A stage that did not deliver: ``unavailable`` when its module is not in this toolbox."""
+
+    stage: str
+    message: str
+    detail: str = ""
+    unavailable: bool = False
+
+    def to_json(self) -> dict[str, object]:
+        return {"stage": self.stage, "message": self.message, "unavailable": self.unavailable,
+                "detail": self.detail}
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """Everything one page and its results.json show."""
+
+    path: Path
+    slug: str
+    key: str
+    provenance: dict[str, Any]
+    design: Any = None  # toolbox.design.Design when it loaded
+    result: Any = None  # toolbox.results.SimulationResult
+    check: Any = None  # toolbox.analysis.check.DesignCheck
+    comparison: Any = None  # toolbox.compare.Comparison
+    failures: dict[str, Failure] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.design.name if self.design is not None else self.path.stem
+
+    @property
+    def status(self) -> str:
+        """``error`` (did not load, run or check), ``fail``, ``pass``, or ``unchecked`` (the
+        check is not part of this toolbox)."""
+        if "load" in self.failures or "simulate" in self.failures:
+            return "error"
+        if "check" in self.failures and not self.failures["check"].unavailable:
+            return "error"
+        if self.result is not None and not self.result.status.ok:
+            return "fail"
+        if self.check is None:
+            return "unchecked"
+        return "pass" if bool(self.check.passed) else "fail"
+
+    @property
+    def status_reason(self) -> str:
+        for stage in ("load", "simulate"):
+            if stage in self.failures:
+                return f"{stage} failed: {self.failures[stage].message}"
+        if self.result is not None and not self.result.status.ok:
+            return f"simulation {self.result.status.reason}: {self.result.status.message}"
+        if self.check is None:
+            failure = self.failures.get("check")
+            if failure is not None and not failure.unavailable:
+                return f"check failed: {failure.message}"
+            return f"requirements not checked: {failure.message}" if failure else \
+                "requirements not checked"
+        if self.check.passed:
+            return "every requirement met"
+        failed = [r.name for r in getattr(self.check, "requirements", ()) if not r.passed]
+        return "failed: " + ", ".join(failed) if failed else "check failed"
+
+
+def failure_of(stage: str, exc: BaseException, module: str = "") -> Failure:
+    """A ``Failure`` from an exception: user errors in one line, surprises with a traceback."""
+    if isinstance(exc, ModuleNotFoundError) and module and (exc.name or "").startswith(module):
+        return Failure(stage, f"{exc.name} is not part of this toolbox yet", unavailable=True)
+    if isinstance(exc, ToolboxError):
+        return Failure(stage, str(exc))
+    detail = "".join(traceback.format_exception(exc))
+    return Failure(stage, f"{type(exc).__name__}: {exc}", detail)
+
+
+def collect(path: Path, slug: str, key: str) -> ReportData:
+    """Run every stage of the design at ``path``; never raises for a bad design."""
+    from toolbox.report.provenance import provenance
+
+    failures: dict[str, Failure] = {}
+    seconds: dict[str, float] = {}
+    design = result = check = comparison = None
+
+    t0 = time.perf_counter()
+    try:
+        from toolbox.design import load_design
+
+        design = load_design(path)
+    except Exception as exc:
+        failures["load"] = failure_of("load", exc)
+    seconds["load"] = time.perf_counter() - t0
+
+    if design is not None:
+        t0 = time.perf_counter()
+        try:
+            from toolbox.run import run_design
+
+            result = run_design(design)
+        except Exception as exc:
+            failures["simulate"] = failure_of("simulate", exc)
+        seconds["simulate"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        try:
+            from toolbox.analysis.check import check_design
+
+            check = check_design(design)
+        except Exception as exc:
+            failures["check"] = failure_of("check", exc, "toolbox.analysis")
+        seconds["check"] = time.perf_counter() - t0
+
+        if getattr(design, "mpc", None) is not None:
+            t0 = time.perf_counter()
+            try:
+                from toolbox.compare import compare_design
+
+                comparison = compare_design(design)
+            except Exception as exc:
+                failures["compare"] = failure_of("compare", exc, "toolbox.compare")
+            seconds["compare"] = time.perf_counter() - t0
+
+    return ReportData(path=path, slug=slug, key=key, provenance=provenance(path), design=design,
+                      result=result, check=check, comparison=comparison, failures=failures,
+                      seconds=seconds)

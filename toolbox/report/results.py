@@ -1,0 +1,80 @@
+"""``results.json``: the numbers of a page, machine-readable (strict JSON).
+
+Non-finite floats, which strict JSON cannot hold, are written as the strings "Infinity",
+"-Infinity" and "NaN" (e.g. an infinite gain margin).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+from toolbox.report.cache import FORMAT, PAGE_NAME
+from toolbox.report.data import ReportData
+from toolbox.report.pages import robot_rows
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by strings, numpy scalars made plain."""
+    if isinstance(value, dict):
+        return {str(k): finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
+        try:
+            value = value.item()
+        except (TypeError, ValueError):
+            return str(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+def _json_of(obj: Any) -> Any:
+    if obj is None:
+        return None
+    out = obj.to_json()
+    return json.loads(out) if isinstance(out, str) else out
+
+
+def results_dict(data: ReportData) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "format": FORMAT,
+        "input_key": data.key,
+        "name": data.name,
+        "slug": data.slug,
+        "design_file": str(data.path),
+        "page": PAGE_NAME,
+        "status": data.status,
+        "status_reason": data.status_reason,
+        "kind": data.design.kind if data.design is not None else None,
+        "description": data.design.description if data.design is not None else "",
+        "provenance": data.provenance,
+    }
+    if data.design is not None:
+        rows = robot_rows(data.design.robot)
+        out["robot"] = {
+            "units": {n: u for n, u, _, _ in rows},
+            "nominal": {n: v for n, _, v, _ in rows},
+            "true": {n: v for n, _, _, v in rows},
+        }
+    if data.result is not None:
+        r = data.result
+        out["simulation"] = {"status": r.status.reason, "message": r.status.message,
+                             "meta": r.meta, "summary": r.summary()}
+    for name, obj in (("check", data.check), ("comparison", data.comparison)):
+        try:
+            out[name] = _json_of(obj)
+        except Exception as exc:
+            out[name] = None
+            out.setdefault("json_errors", {})[name] = f"{type(exc).__name__}: {exc}"
+    out["failures"] = {stage: f.to_json() for stage, f in data.failures.items()}
+    out["seconds"] = data.seconds
+    return finite_json(out)
+
+
+def results_text(data: ReportData) -> str:
+    return json.dumps(results_dict(data), indent=1, allow_nan=False) + "\n"
