@@ -165,3 +165,12 @@ def test_scenario_requirement_failure_is_caught(tmp_path, capsys):
     msg = next(c.find("failure").get("message") for c in ET.parse(junit).getroot().iter(
         "testcase") if c.find("failure") is not None)
     assert "scenario.max_overshoot_pct = 6.336 %, required <= 5 %" in msg
+
+
+def test_a_failing_value_never_prints_equal_to_its_limit():
+    """19.9994 dB against a 20 dB minimum must not read '20 >= 20 NO'."""
+    from toolbox.analysis.check import format_pair
+
+    assert format_pair(19.999435412938922, 20.0) == ("19.999", "20")
+    assert format_pair(84.269, 60.0) == ("84.27", "60")
+    assert format_pair(20.0, 20.0) == ("20", "20")

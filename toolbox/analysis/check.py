@@ -96,8 +96,9 @@ class RequirementResult:
     def message(self) -> str:
         rel = ">=" if self.sense == "min" else "<="
         verdict = "holds" if self.passed else "FAILS"
-        text = f"{self.name} = {_fmt(self.value)} {self.unit}, required {rel} " \
-               f"{_fmt(self.limit)} {self.unit}: {verdict}"
+        value, limit = format_pair(self.value, self.limit)
+        text = f"{self.name} = {value} {self.unit}, required {rel} " \
+               f"{limit} {self.unit}: {verdict}"
         return f"{text} ({self.detail})" if self.detail else text
 
     def to_json(self) -> dict:
@@ -379,10 +380,20 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
-def _fmt(x: float) -> str:
+def _fmt(x: float, digits: int = 4) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "n/a"
     if math.isinf(x):
         return "inf" if x > 0 else "-inf"
-    return f"{x:.4g}"
+    return f"{x:.{digits}g}"
+
+
+def format_pair(value: float, limit: float) -> tuple[str, str]:
+    """Value and limit with enough digits that they read differently when they differ
+    (19.9994 against 20 must not print as 20 >= 20)."""
+    for digits in range(4, 13):
+        a, b = _fmt(value, digits), _fmt(limit, digits)
+        if a != b or value == limit:
+            return a, b
+    return _fmt(value, 17), _fmt(limit, 17)
 

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from toolbox.analysis.check import DesignCheck, _fmt
+from toolbox.analysis.check import DesignCheck, format_pair
 from toolbox.errors import ToolboxError
 
 
@@ -42,7 +42,8 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
             if quiet and r.passed:
                 continue
             rel = ">=" if r.sense == "min" else "<="
-            lines.append(f"  {r.name:{width}s} {_fmt(r.value):>12s} {rel}{_fmt(r.limit):>10s}  "
+            value, limit = format_pair(r.value, r.limit)
+            lines.append(f"  {r.name:{width}s} {value:>12s} {rel}{limit:>10s}  "
                          f"{r.unit:8s} {'yes' if r.passed else 'NO'}")
             if not r.passed and r.detail:
                 lines.append(f"      {r.detail}")
