@@ -202,6 +202,9 @@ def test_probe_detects_broken_pages(tmp_path):
 
 # ---- the numbers are check's and compare's -------------------------------------------------
 def value(c) -> float:
+    """A cell's number; a crossover that does not exist reads "none" and counts as NaN."""
+    if c[1] is None and c[0] == "none":
+        return math.nan
     return float(c[1])
 
 

@@ -196,6 +196,9 @@ def margin_table(analysis: Any, loop_name: str) -> str:
         a, b = margin_value(cont, key), margin_value(impl, key)
         if a is None and b is None:
             continue
+        # a crossover frequency is NaN where the curve never crosses: say so in words
+        a, b = (("none" if isinstance(v, float) and math.isnan(v) and key.endswith("_rad_s")
+                 else v) for v in (a, b))
         rows.append([f'<td data-key="{esc(key)}">{esc(label)}</td>', cell(a), cell(b)])
     if getattr(analysis, "loop_at_a_time_disk_margin", None) is not None:
         a, b = analysis.loop_at_a_time_disk_margin
