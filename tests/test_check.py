@@ -174,3 +174,33 @@ def test_a_failing_value_never_prints_equal_to_its_limit():
     assert format_pair(19.999435412938922, 20.0) == ("19.999", "20")
     assert format_pair(84.269, 60.0) == ("84.27", "60")
     assert format_pair(20.0, 20.0) == ("20", "20")
+
+
+def test_pole_damping_closed_forms():
+    """s = -zeta wn +- j wn sqrt(1 - zeta^2); z = exp(s dT) maps back through ln(z) / dT."""
+    import numpy as np
+
+    from toolbox.analysis.check import pole_damping
+
+    zeta, wn, dt = 0.6, 7.0, 0.01
+    s = -zeta * wn + 1j * wn * np.sqrt(1 - zeta**2)
+    z_c, w_c = pole_damping(np.array([s, s.conjugate(), -3.0]))
+    np.testing.assert_allclose(z_c, [0.6, 0.6, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(w_c, [7.0, 7.0, 3.0], rtol=1e-12)
+    z_d, w_d = pole_damping(np.exp(np.array([s, -3.0]) * dt), dt)
+    np.testing.assert_allclose(z_d, [0.6, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(w_d, [7.0, 3.0], rtol=1e-12)
+    z0, w0 = pole_damping(np.array([0.0, 1.0]), dt)  # z = 0: a pure delay; z = 1: integrator
+    assert (z0[0], w0[0]) == (1.0, np.inf) and (z0[1], w0[1]) == (0.0, 0.0)
+
+
+def test_pole_goal_requirement_fails_with_the_least_damped_pole(tmp_path, capsys):
+    from toolbox.cli import main
+
+    src = (ROOT / "designs/designed/ackermann_speed_rootlocus.toml").read_text()
+    path = tmp_path / "strict.toml"
+    path.write_text(src.replace("damping_min = 0.65", "damping_min = 0.95"))
+    assert main(["check", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "speed.continuous.damping_min" in out and "0.6901 >=      0.95" in out
+    assert "least damped pole -2.66668+2.7965j" in out

@@ -318,3 +318,12 @@ def test_every_loop_has_its_figures(folders):
         assert ("speed-step" in names) == (design.kind == "ackermann")
         if design.mpc is not None:
             assert {"compare-xy", "compare-time"} <= set(names)
+
+
+def test_root_locus_goal_region_comes_from_the_pole_requirements():
+    from toolbox.design import load_design
+    from toolbox.report.pages import goals_for
+
+    design = load_design(ROOT / "designs/designed/ackermann_speed_rootlocus.toml")
+    assert goals_for(design, "speed") == {"zeta": 0.65, "wn": 3.5}
+    assert goals_for(load_design(ROOT / "designs/seed/ackermann_speed.toml"), "speed") is None

@@ -276,9 +276,55 @@ def check_design(design: Design) -> DesignCheck:
                     detail = "" if ms.stable else "closed loop unstable"
                     results.append(RequirementResult(f"{lr.loop}.{basis}.{key}", value, limit,
                                                      passed, unit, "min", detail))
+            results.extend(_pole_results(design, lr, bases))
         if req.scenario is not None:
             results.extend(_scenario_results(design))
     return DesignCheck(design.name, str(design.path), loops, results)
+
+
+def pole_damping(poles: np.ndarray, dt: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(zeta, omega_n [rad/s]) of each closed-loop pole; discrete poles through s = ln(z) / dt.
+
+    A pole at s = 0 (or z = 1) has zeta = 0 and omega_n = 0; a discrete pole at z = 0 (a pure
+    delay, infinitely fast) has zeta = 1 and omega_n = inf.
+    """
+    poles = np.asarray(poles, dtype=complex)
+    if dt > 0:
+        with np.errstate(divide="ignore", invalid="ignore"):  # ln(0): masked just below
+            s = np.where(poles == 0, -np.inf, np.log(poles + 0j) / dt)
+    else:
+        s = poles
+    wn = np.abs(s)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = np.where(wn == 0, 0.0, np.where(np.isinf(wn), 1.0, -s.real / wn))
+    return zeta, wn
+
+
+def _pole_results(design: Design, lr, bases) -> list[RequirementResult]:
+    """Damping and natural frequency of every closed-loop pole against the goal region."""
+    if lr.damping_min is None and lr.natural_frequency_min_rad_s is None:
+        return []
+    from toolbox.analysis.loops import design_loops
+
+    loop = design_loops(design)[lr.loop]
+    out = []
+    for basis in bases:
+        ss = loop.continuous_ss if basis == "continuous" else loop.implemented_ss
+        zeta, wn = pole_damping(ss.closed_loop_poles(), ss.dt if ss.is_discrete else 0.0)
+        worst_zeta, slowest = int(np.argmin(zeta)), int(np.argmin(wn))
+        poles = ss.closed_loop_poles()
+        if lr.damping_min is not None:
+            value = float(zeta[worst_zeta])
+            out.append(RequirementResult(
+                f"{lr.loop}.{basis}.damping_min", value, lr.damping_min,
+                value >= lr.damping_min, "1", "min", f"least damped pole {poles[worst_zeta]:.6g}"))
+        if lr.natural_frequency_min_rad_s is not None:
+            value = float(wn[slowest])
+            out.append(RequirementResult(
+                f"{lr.loop}.{basis}.natural_frequency_min_rad_s", value,
+                lr.natural_frequency_min_rad_s, value >= lr.natural_frequency_min_rad_s,
+                "rad/s", "min", f"slowest pole {poles[slowest]:.6g}"))
+    return out
 
 
 def _margin_value(ms: MarginSet, key: str) -> float:

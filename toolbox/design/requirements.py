@@ -10,6 +10,9 @@ Layout (every key optional; see docs/requirements.md):
     delay_margin_samples = 1.0         # minimum delay margin [control periods] (implemented)
     disk_margin = 0.5                  # minimum balanced disk margin alpha (0 < alpha <= 2)
     modulus_margin = 0.5               # minimum min |1 + L|
+    damping_min = 0.7                  # every closed-loop pole: damping ratio zeta >= this
+    natural_frequency_min_rad_s = 20.0 # every closed-loop pole: |s| >= this [rad/s]
+                                       # (implemented: s = ln(z) / dT); the root-locus goal region
 
     [requirements.scenario]            # from a simulation of the design's scenario
     max_overshoot_pct = 10.0           # speed scenarios: peak over the reference [% of it]
@@ -46,6 +49,8 @@ class LoopRequirement:
     delay_margin_samples: float | None = None
     disk_margin: float | None = None
     modulus_margin: float | None = None
+    damping_min: float | None = None
+    natural_frequency_min_rad_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -81,9 +86,7 @@ def parse_requirements(table: Table, kind: str, scenario_kind: str | None = None
             if name not in names:
                 raise loops_t.error(name, f"is not a loop of the {kind} design; loops: "
                                     f"{', '.join(names)}")
-            t = loops_t.table(name)
-            assert t is not None
-            loops.append(_loop(t, name))
+            loops.append(_loop(loops_t.required_table(name), name))
         loops_t.finish()
     scenario = None
     scen_t = table.table("scenario")
@@ -103,6 +106,9 @@ def _loop(t: Table, name: str) -> LoopRequirement:
         delay_margin_samples=t.number("delay_margin_samples", None, nonnegative=True),
         disk_margin=t.number("disk_margin", None, positive=True, maximum=2.0),
         modulus_margin=t.number("modulus_margin", None, positive=True, maximum=1.0),
+        damping_min=t.number("damping_min", None, positive=True, maximum=1.0),
+        natural_frequency_min_rad_s=t.number("natural_frequency_min_rad_s", None,
+                                             positive=True),
     )
     if req.phase_margin_deg is not None and req.phase_margin_deg >= 180:
         raise t.error("phase_margin_deg", "must be below 180 (no loop can have more)",

@@ -233,8 +233,9 @@ def goals_for(design: Any, loop_name: str) -> dict | None:
     req = getattr(design, "requirements", None)
     for lr in getattr(req, "loops", ()) or ():
         if getattr(lr, "loop", None) == loop_name:
-            zeta = first(lr, ("zeta", "zeta_min", "damping", "min_damping"))
-            wn = first(lr, ("wn", "wn_rad_s", "natural_frequency_rad_s"))
+            zeta = first(lr, ("damping_min", "zeta", "zeta_min", "damping", "min_damping"))
+            wn = first(lr, ("natural_frequency_min_rad_s", "wn", "wn_rad_s",
+                            "natural_frequency_rad_s"))
             if zeta is not None and wn is not None:
                 return {"zeta": float(zeta), "wn": float(wn)}
     return None
