@@ -6,7 +6,7 @@ the same run a process that only starts Python and imports the toolbox's design 
 no command can avoid). Prints the times, their ratio to the baseline and to the budget; exits 1
 when a budget is exceeded.
 
-    /work/venv/bin/python benchmarks/bench_check.py [--designs designs] [--repeat 3]
+    python benchmarks/bench_check.py [--designs designs] [--repeat 3]
 """
 
 from __future__ import annotations

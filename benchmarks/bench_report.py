@@ -7,7 +7,7 @@ and, as the baseline measured in the same run, one process that loads and simula
 design without reporting (the work no report can avoid). Prints the times, their ratio to the
 baseline and to the budget; exits 1 when a budget is exceeded.
 
-    /work/venv/bin/python benchmarks/bench_report.py [--designs designs] [--jobs N] [--cold]
+    python benchmarks/bench_report.py [--designs designs] [--jobs N] [--cold]
 
 ``--cold`` also empties the compiled-loop cache (``$WMR_TOOLBOX_CACHE``, see
 ``toolbox/compiled.py``) for the measured runs, as on a fresh machine: the first run then
