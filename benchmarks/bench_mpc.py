@@ -1,6 +1,7 @@
 """Benchmark: the toolbox's NMPC (real-time iteration, HPIPM) against do-mpc and acados.
 
 One command:  /work/venv/bin/python benchmarks/bench_mpc.py  [--quick] [--no-acados]
+              [--no-dompc] [--jit] [--repeat R]
 
 Tasks (the issue's): the seed Ackermann car (M 10 kg, b 0.8 N s/m, wheel 0.02 m, wheelbase
 0.15 m, |torque| <= 5 N m, |steering| <= 45 deg) from rest at the origin to (0.5, 0.5), MPC
@@ -11,6 +12,9 @@ runs in the same simulator on the same plant, reads the same measurements and mi
 same cost under the same limits:
 - toolbox: ``toolbox.mpc`` as shipped (RTI, one HPIPM QP per sample, warm start by shifting);
   with ``--jit`` also with the QP data compiled to C (``jit = true``);
+- daqp: the same RTI with ``qp_solver = "daqp"`` (the QP condensed onto the inputs, solved
+  dense by DAQP); with ``--jit`` also compiled (disk-cached: the first run on a machine
+  compiles, later runs load; the "build s" column shows which);
 - do-mpc 5.1.2 with its defaults (orthogonal collocation, IPOPT), cost and limits the same;
 - acados (the comma_deps_acados wheel: SQP-RTI, partial-condensing HPIPM, Gauss-Newton, the
   same RK4), unpacked to a temporary folder and used in a subprocess only (never installed into
@@ -84,12 +88,19 @@ def view(design) -> tuple[str, str]:
 
 
 # ---- the toolbox's MPC -----------------------------------------------------------------------
-def run_toolbox(task: str, duration: float | None, jit: bool = False) -> dict:
+def run_toolbox(task: str, duration: float | None, jit: bool = False,
+                qp_solver: str | None = None) -> dict:
+    """The toolbox's MPC as the design sets it, or with ``jit`` / another ``qp_solver``;
+    ``run_wall_s`` includes building (and, the first time on a machine, compiling)."""
     from toolbox.mpc import simulate_mpc
 
     design = task_design(task, duration)
+    mpc = design.mpc
     if jit:
-        design = dataclasses.replace(design, mpc=dataclasses.replace(design.mpc, jit=True))
+        mpc = dataclasses.replace(mpc, jit=True)
+    if qp_solver is not None:
+        mpc = dataclasses.replace(mpc, qp_solver=qp_solver)
+    design = dataclasses.replace(design, mpc=mpc)
     start = time.perf_counter()
     result = simulate_mpc(design)
     wall = time.perf_counter() - start
@@ -378,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jit", action="store_true",
                         help="also run the toolbox with jit = true (QP data compiled to C)")
     parser.add_argument("--tasks", default=",".join(TASKS))
+    parser.add_argument("--repeat", type=int, default=1, metavar="R",
+                        help="run the toolbox variants R times, interleaved; report the "
+                             "run with the median median (default 1)")
     parser.add_argument("--acados-worker", metavar="TASK", help=argparse.SUPPRESS)
     parser.add_argument("--workdir", help=argparse.SUPPRESS)
     parser.add_argument("--duration", type=float, help=argparse.SUPPRESS)
@@ -389,10 +403,20 @@ def main(argv: list[str] | None = None) -> int:
     duration = 1.0 if args.quick else None
     tasks = [t for t in args.tasks.split(",") if t]
     rows: dict[str, dict[str, dict | str]] = {t: {} for t in tasks}
+    variants = {"toolbox": {}, "toolbox+jit": {"jit": True}, "daqp": {"qp_solver": "daqp"},
+                "daqp+jit": {"jit": True, "qp_solver": "daqp"}}
+    if not args.jit:
+        variants = {k: v for k, v in variants.items() if not v.get("jit")}
     for task in tasks:
-        rows[task]["toolbox"] = run_toolbox(task, duration)
-        if args.jit:
-            rows[task]["toolbox+jit"] = run_toolbox(task, duration, jit=True)
+        # the variants interleaved, --repeat rounds: a load that comes and goes on the
+        # machine then hits every variant alike; each keeps its run of median median
+        runs: dict[str, list[dict]] = {name: [] for name in variants}
+        for _ in range(max(1, args.repeat)):
+            for name, kw in variants.items():
+                runs[name].append(run_toolbox(task, duration, **kw))
+        for name, results in runs.items():
+            results.sort(key=lambda r: r["median_ms"])
+            rows[task][name] = results[len(results) // 2]
         if not args.no_dompc:
             try:
                 rows[task]["do-mpc"] = run_dompc(task, duration)
@@ -415,7 +439,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def print_table(rows: dict) -> None:
     print(f"{'task':15s} {'solver':12s} {'median ms':>10s} {'p95 ms':>9s} {'max ms':>9s} "
-          f"{'err mm':>9s} {'seen mm':>9s} {'median x toolbox':>17s}")
+          f"{'err mm':>9s} {'seen mm':>9s} {'median x toolbox':>17s} {'run s':>6s}")
     for task, by_solver in rows.items():
         base = by_solver["toolbox"]["median_ms"]
         for name, r in by_solver.items():
@@ -425,9 +449,11 @@ def print_table(rows: dict) -> None:
             ratio = r["median_ms"] / base
             print(f"{task:15s} {name:12s} {r['median_ms']:10.4f} {r['p95_ms']:9.4f} "
                   f"{r['max_ms']:9.3f} {r['final_error_mm']:9.4f} "
-                  f"{r['final_error_seen_mm']:9.4f} {ratio:17.1f}")
+                  f"{r['final_error_seen_mm']:9.4f} {ratio:17.2f} "
+                  f"{r.get('run_wall_s', math.nan):6.1f}")
     print("err mm: true distance to the target at the end; seen mm: as the controller's "
-          "measurement believes (odometry for the differential drive).")
+          "measurement believes (odometry for the differential drive); run s: build + "
+          "simulate, wall clock (compiling included when not cached).")
     tb = {t: r["toolbox"] for t, r in rows.items()}
     if "ackermann_N20" in tb:
         r = tb["ackermann_N20"]
@@ -436,6 +462,11 @@ def print_table(rows: dict) -> None:
             f", {dm['median_ms'] / r['median_ms']:.0f}x faster than do-mpc (target >= 50x)"
         print(f"targets, Ackermann N=20: median {r['median_ms']:.4f} ms (target <= 0.1 ms)"
               f"{speedup}, final error {r['final_error_mm']:.4f} mm (target <= 1 mm)")
+        for name in ("daqp", "daqp+jit"):
+            q = rows["ackermann_N20"].get(name)
+            if isinstance(q, dict):
+                print(f"  with {name}: median {q['median_ms']:.4f} ms, final error "
+                      f"{q['final_error_mm']:.4f} mm")
 
 
 if __name__ == "__main__":

@@ -118,3 +118,13 @@ def test_simulate_runs_the_selected_mpc(tmp_path):
     assert result.meta["controller"] == "mpc" and result.status.ok
     assert len(result.meta["controller_log"]) == 40  # 2 s / 0.05 s
     assert math.hypot(result.final("x") - 0.5, result.final("y") - 0.5) < 1e-2
+
+
+def test_qrqp_with_state_bounds_is_refused(tmp_path):
+    """qrqp broke a speed bound by 1.84 while reporting success (CasADi 3.8.2, measured)."""
+    text = ACK.replace('[control.mpc]\n', '[control.mpc]\nqp_solver = "qrqp"\n', 1)
+    with pytest.raises(DesignError, match='control.mpc.qp_solver "qrqp" returns steps that '
+                                          'break state bounds'):
+        load_design(_write(tmp_path, text))
+    unbounded = text.replace("speed_min = -2.0 ", "").replace("speed_max = 2.0", "")
+    assert load_design(_write(tmp_path, unbounded)).mpc.qp_solver == "qrqp"

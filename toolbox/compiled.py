@@ -23,7 +23,7 @@ from pathlib import Path
 
 import casadi as ca
 
-FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+FLAGS = ("-ffp-contract=off", "-fPIC", "-shared")
 
 
 def cache_dir() -> Path:
@@ -40,14 +40,20 @@ def compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
-def compile_function(fn: ca.Function) -> tuple[ca.Function | None, str]:
-    """(compiled twin or None, a one-line account of what happened)."""
+def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
+                     ) -> tuple[ca.Function | None, str]:
+    """(compiled twin or None, a one-line account of what happened).
+
+    ``level`` is the optimisation flag: large unrolled functions (the MPC's condensing)
+    compile several times faster at -O1 for a few per cent of speed.
+    """
     cc = compiler()
     if cc is None:
         return None, "interpreted (no C compiler, or WMR_TOOLBOX_COMPILE=0)"
+    flags = (level, *FLAGS)
     digest = hashlib.sha256()
     digest.update(fn.serialize().encode())
-    digest.update(" ".join((cc, *FLAGS, ca.__version__)).encode())
+    digest.update(" ".join((cc, *flags, ca.__version__)).encode())
     key = digest.hexdigest()[:20]
     name = fn.name()
     folder = cache_dir()
@@ -61,8 +67,8 @@ def compile_function(fn: ca.Function) -> tuple[ca.Function | None, str]:
                 gen.add(fn)
                 gen.generate(tmp + os.sep)
                 tmp_so = Path(tmp) / f"{name}_{key}.so"
-                proc = subprocess.run([cc, *FLAGS, str(Path(tmp) / c_name), "-o", str(tmp_so),
-                                       "-lm"], capture_output=True, text=True, timeout=120)
+                proc = subprocess.run([cc, *flags, str(Path(tmp) / c_name), "-o", str(tmp_so),
+                                       "-lm"], capture_output=True, text=True, timeout=timeout)
                 if proc.returncode != 0:
                     first = (proc.stderr.strip().splitlines() or ["no output"])[0]
                     return None, f"interpreted (compiling failed: {first})"

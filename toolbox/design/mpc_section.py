@@ -6,10 +6,12 @@
     horizon = 20            # samples
     period = 0.05           # s, a whole multiple of simulation.dt
     solver = "rti"          # "rti" (one Gauss-Newton QP per sample) | "sqp" | "ipopt"
-    qp_solver = "hpipm"     # "hpipm" | "qrqp"
+    qp_solver = "hpipm"     # "hpipm" | "daqp" (condensed, dense; with jit the fastest at
+                            # small N) | "qrqp" (no state bounds: it breaks them, see below)
     substeps = 2            # RK4 steps per sample in the prediction
     max_iterations = 20     # sqp / ipopt iteration cap per sample
-    jit = false             # rti: compile the QP data to C (needs a C compiler; seconds)
+    jit = false             # rti: compile the QP data to C, cached on disk (needs a C
+                            # compiler; the first build of a structure takes seconds)
     [control.mpc.weights]   # position, speed, torque; omega (diffdrive);
                             # steering, steering_rate (ackermann)
     [control.mpc.terminal]  # position, speed; omega (diffdrive)
@@ -57,9 +59,13 @@ def parse_mpc(table: Table, kind: str, dt: float) -> MpcSettings:
                                     STAGE_KEYS, kind, MpcWeights()))
     terminal = MpcTerminal(**_weights(table.table("terminal"), table, "terminal",
                                       TERMINAL_KEYS, kind, MpcTerminal()))
-    limits_t = table.table("limits", required=True)
-    assert limits_t is not None
-    limits = _limits(limits_t, kind)
+    limits = _limits(table.required_table("limits"), kind)
+    if qp_solver == "qrqp" and _has_state_bounds(limits):
+        # measured with CasADi 3.8.2: on a speed-bounded Ackermann QP qrqp reported success
+        # with a step breaking the bounds by 1.84 (HPIPM and DAQP agreed to 1e-13)
+        raise table.error("qp_solver", "\"qrqp\" returns steps that break state bounds "
+                          "(speed, omega, steering rate) in CasADi 3.8.2; use \"hpipm\" or "
+                          "\"daqp\" with such limits", qp_solver)
     table.finish()
     return MpcSettings(horizon=horizon, period=steps * dt, limits=limits, weights=weights,
                        terminal=terminal, solver=solver, qp_solver=qp_solver,
@@ -78,6 +84,11 @@ def _weights(t: Table | None, parent: Table, name: str, keys: dict, kind: str,
     values = {k: t.number(k, getattr(defaults, k), nonnegative=True) for k in keys[kind]}
     t.finish()
     return values
+
+
+def _has_state_bounds(limits: MpcLimits) -> bool:
+    return any(math.isfinite(v) for v in (limits.speed_min, limits.speed_max, limits.omega,
+                                          limits.steering_rate))
 
 
 def _limits(t: Table, kind: str) -> MpcLimits:

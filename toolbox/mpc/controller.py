@@ -59,12 +59,14 @@ class MpcController:
         self.fallback = fallback
         self.period_steps = settings.period_steps(loop.dt)
         self.horizon = HorizonReference(loop.reference, loop.start, loop.dt, settings.horizon,
-                                        self.period_steps)
+                                        self.period_steps, compiled=settings.jit)
         self.kind = loop.kind
         self._u0 = self.ocp.u_index(0)
+        self._nx = self.ocp.nx  # a property that tests the settings: read once
         lim = settings.limits.torque
         self._limits = np.array([lim, self.ocp.steering_limit if self.kind == "ackermann"
                                  else lim])
+        self._limit_pair = (float(self._limits[0]), float(self._limits[1]))
         self._fallback0 = fallback.initial_state()
         self._cost = self.ocp.cost()
         if self.kind == "diffdrive":
@@ -82,7 +84,7 @@ class MpcController:
         if self.kind == "ackermann":
             theta, v = obs["theta"], obs["v"]
             theta += TWO_PI * round((heading_near - theta) / TWO_PI)
-            values = (obs["x"], obs["y"], theta, v, last_u[1])[: self.ocp.nx]
+            values = (obs["x"], obs["y"], theta, v, last_u[1])[: self._nx]
             x0 = np.array(values)
             return x0, x0[:3], np.array((v, 0.0))
         theta = obs["theta_odo"]
@@ -169,17 +171,22 @@ class MpcController:
             u, fb_state = self.fallback.step(state.fallback_state, pose, measured, ref[0:2])
             w, plan, age, polars = self.ocp.initial_guess(x0), None, 0, polars + 1
             info["source"] = "polar"
-        u = self._clip(np.asarray(u, dtype=float), state.last_u)
+        u = self._clip(u, state.last_u)
         new = MpcState(w, plan, age, u, fb_state, shifts, polars)
         info["step_time_s"] = time.perf_counter() - start
         return u, new, info
 
     def _clip(self, u: np.ndarray, last: np.ndarray) -> np.ndarray:
         """Every command within its limits, whoever computed it (the fallbacks too)."""
-        u = np.minimum(np.maximum(u, -self._limits), self._limits)
+        # plain floats: two numpy ufuncs on a 2-vector cost more than the whole clip
+        a, b = float(u[0]), float(u[1])
+        la, lb = self._limit_pair
+        a = min(max(a, -la), la)
+        b = min(max(b, -lb), lb)
         if self._rate_step is not None:
-            u[1] = min(max(u[1], last[1] - self._rate_step), last[1] + self._rate_step)
-        return u
+            prev = float(last[1])
+            b = min(max(b, prev - self._rate_step), prev + self._rate_step)
+        return np.array((a, b))
 
     @property
     def external(self) -> ExternalCommand:

@@ -14,11 +14,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from toolbox.controllers.trajectory import Path, StraightLine
+from toolbox.mpc.compiling import cached_compile
 from toolbox.mpc.ocp import NREF
 from toolbox.references import LineReference, PathReference, PointReference, Reference
 
@@ -32,6 +34,7 @@ class HorizonReference:
     dt: float
     horizon: int
     period_steps: int
+    compiled: bool = False  # the rollout as compiled C (``compiling.cached_compile``)
 
     @cached_property
     def generator(self) -> StraightLine | Path | None:
@@ -73,11 +76,29 @@ class HorizonReference:
         picked = ca.horzcat(*[outs[:, c] for c in cols])
         return ca.Function("horizon_reference", [sm, pm], [ca.vec(picked)])
 
+    @cached_property
+    def _buffered(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+        """(state, pose, output) arrays bound once to the rollout, and its evaluation: a
+        call with numpy arguments costs more than the rollout itself (measured)."""
+        # compiled: the mapaccum loop stays a loop in C; interpreted: expanded to one SX
+        # function, whose virtual machine runs the steps several times faster than MX's map
+        fn = cached_compile(self._rollout, "-O2") if self.compiled else self._rollout.expand()
+        buffer, run = fn.buffer()
+        state = np.zeros(len(self.state_names))
+        pose = np.zeros(3)
+        out = np.zeros(NREF * (self.horizon + 1))
+        buffer.set_arg(0, memoryview(state))
+        buffer.set_arg(1, memoryview(pose))
+        buffer.set_res(0, memoryview(out))
+        return state, pose, out, (buffer, run)
+
     def evaluate(self, observation: dict[str, float], pose: np.ndarray) -> np.ndarray:
         """Flat (N+1)*3 reference for the loop's current state."""
         if self.generator is None:
             return self._point
-        state = np.array([observation[n] for n in self.state_names])
-        out = np.asarray(self._rollout(state, pose)).ravel()
-        assert out.size == NREF * (self.horizon + 1)
-        return out
+        state, pose_in, out, (_, run) = self._buffered
+        for i, name in enumerate(self.state_names):
+            state[i] = observation[name]
+        pose_in[:] = pose
+        run()
+        return out.copy()

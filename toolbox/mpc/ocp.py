@@ -128,20 +128,29 @@ class Ocp:
         """F(x[5], u[2]) -> x_next[5] over one MPC period, nominal parameters."""
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", self.nu)
-        t, m = self.settings.period, self.settings.substeps
-        if self.kind == "ackermann":
-            core = rk4(ackermann_dynamics(), x[0:4], u, ackermann_param_vector(self.nominal),
-                       t, m)
-            x_next = ca.vertcat(core, u[1]) if self.has_previous_steering else core
-        else:
-            full = diffdrive_dynamics()
-            xs = ca.SX.sym("xs", 5)
-            us = ca.SX.sym("us", 2)
-            ps = ca.SX.sym("ps", full.size1_in(2))
-            # the wheel angles do not act on the motion: evaluate with them at zero, keep 0..4
-            f5 = ca.Function("f5", [xs, us, ps], [full(ca.vertcat(xs, 0, 0), us, ps)[0:5]])
-            x_next = rk4(f5, x, u, diffdrive_param_vector(self.nominal), t, m)
+        x_next = self.model_step(x, u, self.param_vector(), self.settings.period)
         return ca.Function("mpc_step", [x, u], [x_next], ["x", "u"], ["x_next"])
+
+    def param_vector(self) -> np.ndarray:
+        """The nominal parameter vector of the robot's dynamics."""
+        if self.kind == "ackermann":
+            return ackermann_param_vector(self.nominal)
+        return diffdrive_param_vector(self.nominal)
+
+    def model_step(self, x, u, p, period):
+        """x_next of one MPC period for parameters ``p`` and period [s] (numbers, or symbols
+        when a compiled function is to serve every design of the same structure)."""
+        m = self.settings.substeps
+        if self.kind == "ackermann":
+            core = rk4(ackermann_dynamics(), x[0:4], u, p, period, m)
+            return ca.vertcat(core, u[1]) if self.has_previous_steering else core
+        full = diffdrive_dynamics()
+        xs = ca.SX.sym("xs", 5)
+        us = ca.SX.sym("us", 2)
+        ps = ca.SX.sym("ps", full.size1_in(2))
+        # the wheel angles do not act on the motion: evaluate with them at zero, keep 0..4
+        f5 = ca.Function("f5", [xs, us, ps], [full(ca.vertcat(xs, 0, 0), us, ps)[0:5]])
+        return rk4(f5, x, u, p, period, m)
 
     # ---- bounds ---------------------------------------------------------------------------
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -169,10 +178,14 @@ class Ocp:
         us = [w[self.u_index(k)] for k in range(self.horizon)]
         return xs, us
 
-    def residuals(self, w, ref):
-        """Least-squares residuals r(w) of the cost (0.5 |r|^2), ``ref`` is (N+1)*3 flat."""
+    def residuals(self, w, ref, weights=None, terminal=None, period=None):
+        """Least-squares residuals r(w) of the cost (0.5 |r|^2), ``ref`` is (N+1)*3 flat.
+        ``weights``, ``terminal`` and ``period`` default to the settings' (symbols may be
+        given instead, see ``model_step``)."""
         s = self.settings
-        wt, term = s.weights, s.terminal
+        wt = s.weights if weights is None else weights
+        term = s.terminal if terminal is None else terminal
+        period = s.period if period is None else period
         xs, us = self._split(w)
         parts = []
         for k in range(self.horizon + 1):
@@ -193,7 +206,7 @@ class Ocp:
             else:
                 parts.append(_r(wt.steering, u[1]))
                 if self.has_previous_steering:
-                    parts.append(_r(wt.steering_rate, (u[1] - x[4]) / s.period))
+                    parts.append(_r(wt.steering_rate, (u[1] - x[4]) / period))
         # 0.5 |r|^2 = sum of w e^2 needs r = sqrt(2 w) e
         return ca.vertcat(*parts)
 
@@ -258,6 +271,8 @@ class Ocp:
         return ca.Function("cost", [w, ref], [0.5 * ca.sumsqr(self.residuals(w, ref))])
 
 
-def _r(weight: float, error):
-    """Residual whose 0.5 r^2 is weight * error^2."""
+def _r(weight, error):
+    """Residual whose 0.5 r^2 is weight * error^2 (weight a number or a symbol)."""
+    if isinstance(weight, ca.SX | ca.MX):
+        return ca.sqrt(2.0 * weight) * error
     return math.sqrt(2.0 * weight) * error

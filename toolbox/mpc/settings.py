@@ -15,9 +15,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 SolverKind = Literal["rti", "sqp", "ipopt"]
-QpSolverKind = Literal["hpipm", "qrqp"]
+QpSolverKind = Literal["hpipm", "qrqp", "daqp"]
 SOLVERS: tuple[str, ...] = ("rti", "sqp", "ipopt")
-QP_SOLVERS: tuple[str, ...] = ("hpipm", "qrqp")
+# daqp: the QP condensed onto the inputs (toolbox/mpc/condense.py), solved dense by DAQP
+QP_SOLVERS: tuple[str, ...] = ("hpipm", "qrqp", "daqp")
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,10 @@ class MpcSettings:
     """Horizon N (samples), period T [s] (a multiple of the simulation dt), prediction RK4
     substeps per sample, the solver, whether the MPC replaces the polar controller
     (``active``) or is only the alternative that ``toolbox compare`` runs, and whether the QP
-    data are compiled to C (``jit``: about 8x faster QP data, seconds of compiling first)."""
+    data are compiled to C (``jit``: cached on disk; the first build on a machine compiles,
+    about 5 s for qp_solver "daqp" at N = 20, later builds load the file in milliseconds).
+    ``qp_solver = "daqp"`` condenses the QP onto the inputs and solves it dense: the fastest
+    at short horizons (N = 20), slower than "hpipm" at N = 50 (measured)."""
 
     horizon: int
     period: float
