@@ -1,6 +1,6 @@
 """Benchmark: the toolbox's NMPC (real-time iteration, HPIPM) against do-mpc and acados.
 
-One command:  /work/venv/bin/python benchmarks/bench_mpc.py  [--quick] [--no-acados]
+One command:  python benchmarks/bench_mpc.py  [--quick] [--no-acados]
               [--no-dompc] [--jit] [--repeat R]
 
 Tasks (the issue's): the seed Ackermann car (M 10 kg, b 0.8 N s/m, wheel 0.02 m, wheelbase
