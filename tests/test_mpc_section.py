@@ -123,8 +123,8 @@ def test_simulate_runs_the_selected_mpc(tmp_path):
 def test_qrqp_with_state_bounds_is_refused(tmp_path):
     """qrqp broke a speed bound by 1.84 while reporting success (CasADi 3.8.2, measured)."""
     text = ACK.replace('[control.mpc]\n', '[control.mpc]\nqp_solver = "qrqp"\n', 1)
-    with pytest.raises(DesignError, match='control.mpc.qp_solver "qrqp" returns steps that '
-                                          'break state bounds'):
+    with pytest.raises(DesignError, match=r'control\.mpc\.qp_solver "qrqp" returns steps '
+                                          r'that break state bounds'):
         load_design(_write(tmp_path, text))
     unbounded = text.replace("speed_min = -2.0 ", "").replace("speed_max = 2.0", "")
     assert load_design(_write(tmp_path, unbounded)).mpc.qp_solver == "qrqp"
