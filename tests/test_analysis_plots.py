@@ -62,3 +62,23 @@ def test_step_figure_prediction_over_simulation(seed_designs):
     sim, lin = ax.get_lines()
     assert len(sim.get_xdata()) == len(lin.get_xdata()) > 100
     fig.clear()
+
+
+def test_root_locus_zooms_on_z_equals_one(seed_designs):
+    """At 1 ms sampling every slow pole sits within 0.01 of z = 1: the inset must hold the
+    implemented closed-loop poles, and its view must be that small."""
+    import matplotlib.pyplot as plt
+
+    loop = design_loops(seed_designs["ackermann_speed"])["speed"]
+    fig = plots.root_locus_figure(loop)
+    ax_z = fig.axes[1]
+    insets = [a for a in fig.axes if a not in fig.axes[:2]]
+    assert len(insets) == 1 and insets[0].get_title() == "near z = 1"
+    inset = insets[0]
+    x0, x1 = inset.get_xlim()
+    assert x1 - x0 < 0.05 and x0 < 1.0 < x1
+    poles = loop.implemented_ss.closed_loop_poles(1.0)
+    marked = [line for line in inset.get_lines() if line.get_marker() == "x"]
+    np.testing.assert_allclose(np.sort(marked[0].get_xdata()), np.sort(poles.real))
+    assert ax_z.get_xlim() == (-1.1, 1.1)
+    plt.close(fig)

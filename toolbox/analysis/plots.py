@@ -76,17 +76,24 @@ def root_locus_figure(loop: Loop, goals: dict | None = None, fig: Figure | None 
     goal: the damping line and natural-frequency circle, mapped by z = e^{s dt} in the z-plane."""
     fig = fig or new_figure(11.0, 5.5)
     ax_s, ax_z = fig.subplots(1, 2)
+    z_series: list[tuple[np.ndarray, np.ndarray, tuple, dict]] = []  # replayed in the zoom
+
+    def zplot(x, y, *args, **kwargs):
+        z_series.append((np.asarray(x), np.asarray(y), args, kwargs))
+        return ax_z.plot(x, y, *args, **kwargs)
+
     gains = np.geomspace(1e-2, 1e2, 400)
     for ax, (label, attr, _) in zip((ax_s, ax_z), BASES, strict=True):
         ss: StateSpaceData = getattr(loop, attr)
+        draw = zplot if ax is ax_z else ax.plot
         loc = _locus(ss, gains)
-        ax.plot(loc.real.ravel(), loc.imag.ravel(), ".", ms=1.5, color="C0",
-                label="locus k = 0.01..100")
+        draw(loc.real.ravel(), loc.imag.ravel(), ".", ms=1.5, color="C0",
+             label="locus k = 0.01..100")
         nominal = ss.closed_loop_poles(1.0)
-        ax.plot(nominal.real, nominal.imag, "x", color="C3", ms=9, mew=2,
-                label="closed-loop poles (k = 1)")
+        draw(nominal.real, nominal.imag, "x", color="C3", ms=9, mew=2,
+             label="closed-loop poles (k = 1)")
         open_poles = np.linalg.eigvals(ss.a)
-        ax.plot(open_poles.real, open_poles.imag, "+", color="k", ms=8, label="open-loop poles")
+        draw(open_poles.real, open_poles.imag, "+", color="k", ms=8, label="open-loop poles")
         ax.set_title(f"{label} ({'z' if ss.is_discrete else 's'}-plane)")
         ax.set_xlabel("real")
         ax.set_ylabel("imaginary")
@@ -104,7 +111,7 @@ def root_locus_figure(loop: Loop, goals: dict | None = None, fig: Figure | None 
             ax_s.plot(line.real, line.imag, ":", color="C2",
                       label=f"zeta = {zeta:.3g}" if sign > 0 else None)
             zline = np.exp(line * loop.dt)
-            ax_z.plot(zline.real, zline.imag, ":", color="C2")
+            zplot(zline.real, zline.imag, ":", color="C2")
         # goal region: damping >= zeta (the sector about the negative real axis), shaded
         far = 3 * wn
         sector = np.concatenate([[0], far * np.exp(1j * np.linspace(math.pi - ang, math.pi + ang,
@@ -117,11 +124,11 @@ def root_locus_figure(loop: Loop, goals: dict | None = None, fig: Figure | None 
         circle = wn * np.exp(1j * t)
         ax_s.plot(circle.real, circle.imag, "--", color="C2", lw=0.8, label=f"wn = {wn:.3g}")
         goal = -zeta * wn + 1j * wn * math.sqrt(max(1 - zeta * zeta, 0.0))
-        for ax, p in ((ax_s, goal), (ax_z, np.exp(goal * loop.dt))):
-            ax.plot([p.real, p.real], [p.imag, -p.imag], "o", mfc="none", color="C2", ms=10,
-                    label="goal poles")
-        ax_z.plot(np.exp(circle * loop.dt).real, np.exp(circle * loop.dt).imag, "--",
-                  color="C2", lw=0.8)
+        for draw, p in ((ax_s.plot, goal), (zplot, np.exp(goal * loop.dt))):
+            draw([p.real, p.real], [p.imag, -p.imag], "o", mfc="none", color="C2", ms=10,
+                 label="goal poles")
+        zplot(np.exp(circle * loop.dt).real, np.exp(circle * loop.dt).imag, "--",
+              color="C2", lw=0.8)
     # s-plane view: around the design's poles and the goal (far locus branches run off it)
     reach = float(np.max(np.abs(loop.continuous_ss.closed_loop_poles(1.0))))
     if goals and goals.get("wn") is not None:
@@ -131,9 +138,29 @@ def root_locus_figure(loop: Loop, goals: dict | None = None, fig: Figure | None 
     ax_s.set_xlim(-2.5 * reach, 0.5 * reach)
     ax_s.set_ylim(-1.5 * reach, 1.5 * reach)
     for ax in (ax_s, ax_z):
-        ax.legend(loc="best", fontsize="x-small")
+        ax.legend(loc="upper left", fontsize="x-small")
+    _zoom_near_one(ax_z, z_series, loop.implemented_ss.closed_loop_poles(1.0))
     fig.suptitle(f"Root locus: {loop.name}")
     return fig
+
+
+def _zoom_near_one(ax, series, poles: np.ndarray) -> None:
+    """An inset around z = 1, where fast sampling puts every slow closed-loop pole."""
+    slow = poles[np.abs(poles) > 0.5]
+    if slow.size == 0:
+        return
+    radius = max(float(np.max(np.abs(slow - 1.0))) * 1.6, 1e-4)
+    if radius > 0.35:  # the poles are spread out: the main view shows them already
+        return
+    inset = ax.inset_axes((0.14, 0.05, 0.42, 0.42))
+    for x, y, args, kwargs in series:
+        inset.plot(x, y, *args, **{k: v for k, v in kwargs.items() if k != "label"})
+    inset.set_xlim(1.0 - 1.6 * radius, 1.0 + 0.4 * radius)
+    inset.set_ylim(-radius, radius)
+    inset.tick_params(labelsize="xx-small")
+    inset.grid(True, alpha=0.3)
+    inset.set_title("near z = 1", fontsize="x-small")
+    ax.indicate_inset_zoom(inset, edgecolor="0.5")
 
 
 def nyquist_figure(loop: Loop, fig: Figure | None = None) -> Figure:
