@@ -72,7 +72,7 @@ def test_root_locus_zooms_on_z_equals_one(seed_designs):
     loop = design_loops(seed_designs["ackermann_speed"])["speed"]
     fig = plots.root_locus_figure(loop)
     ax_z = fig.axes[1]
-    insets = [a for a in fig.axes if a not in fig.axes[:2]]
+    insets = ax_z.child_axes
     assert len(insets) == 1 and insets[0].get_title() == "near z = 1"
     inset = insets[0]
     x0, x1 = inset.get_xlim()
