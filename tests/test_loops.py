@@ -29,14 +29,8 @@ def _loaded(design):
 
 
 def _closed_loop_steps(ss, r, n):
-    """y_k (measurement used at step k) and e_k of the as-implemented loop under e = r - y."""
-    x = np.zeros(ss.a.shape[0])
-    ys = []
-    for _ in range(n):
-        y = ss.c @ x
-        ys.append(y)
-        x = ss.a @ x + ss.b @ (r - y)
-    return np.array(ys)
+    """y_k (measurement used at step k) of the as-implemented loop under e = r - y."""
+    return ss.closed_loop_response(np.asarray(r, dtype=float), n)
 
 
 @pytest.mark.parametrize(("integrator", "kd"), [("seed", 0.0), ("rk4", 0.0), ("rk4", 0.004)])

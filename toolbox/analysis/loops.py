@@ -97,6 +97,16 @@ class StateSpaceData:
     def closed_loop_poles(self, gain: float = 1.0) -> np.ndarray:
         return np.linalg.eigvals(self.closed_loop_a(gain))
 
+    def closed_loop_response(self, reference: np.ndarray, steps: int) -> np.ndarray:
+        """Discrete loop under e = r - y from rest: y_k (the measurement used at step k) for
+        k = 0 .. steps-1, shape (steps, channels); the row index matches the simulator's."""
+        x = np.zeros(self.a.shape[0])
+        ys = np.empty((steps, self.n_channels))
+        for k in range(steps):
+            ys[k] = self.c @ x
+            x = self.a @ x + self.b @ (reference - ys[k])
+        return ys
+
     def transform(self, t: np.ndarray) -> StateSpaceData:
         """The same loop in coordinates y' = T y (e' = T e): T L T^-1."""
         t_inv = np.linalg.inv(t)

@@ -216,14 +216,7 @@ def step_figure(loop: Loop, design: Design, fig: Figure | None = None) -> Figure
         ss = design_loops(design)["wheels"].implemented_ss
         pairs = [("v_left_meas", 0, "left wheel [m/s]"), ("v_right_meas", 1,
                                                           "right wheel [m/s]")]
-    n = len(sim.t)
-    x = np.zeros(ss.a.shape[0])
-    ys = []
-    for _ in range(n):
-        y = ss.c @ x
-        ys.append(y)
-        x = ss.a @ x + ss.b @ (r - y)
-    ys = np.array(ys)
+    ys = ss.closed_loop_response(r, len(sim.t))
     for k, (name, i, text) in enumerate(pairs):
         ax.plot(sim.t, sim[name], color=f"C{k}", label=f"simulated {text}")
         ax.plot(sim.t, ys[:, i], "--", color=f"C{k}", lw=1.0, label=f"linear {text}")
