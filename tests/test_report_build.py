@@ -419,7 +419,7 @@ def test_a_check_that_raises_makes_an_error_page(tmp_path, monkeypatch):
     check = pytest.importorskip("toolbox.analysis.check", reason="toolbox.analysis absent")
     from toolbox.errors import DesignError
 
-    def bad(design):
+    def bad(design, result=None):
         raise DesignError(str(design.path), "requirements.scenario.settling_time_s",
                           "applies to speed scenarios")
 

@@ -26,6 +26,7 @@ from toolbox.references import (
     PointReference,
     WheelSpeedReference,
 )
+from toolbox.results import SimulationResult
 
 MARGIN_UNITS = {
     "gain_margin_db": "dB", "phase_margin_deg": "deg", "delay_margin_s": "s",
@@ -246,8 +247,11 @@ def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
 
 
 # ---- requirements ------------------------------------------------------------------------
-def check_design(design: Design) -> DesignCheck:
-    """Analyse every loop and evaluate every requirement of ``design``."""
+def check_design(design: Design, result: SimulationResult | None = None) -> DesignCheck:
+    """Analyse every loop and evaluate every requirement of ``design``.
+
+    ``result``: the design's own run (``toolbox.run.run_design``) when the caller has it
+    already, so that scenario requirements do not simulate it a second time."""
     loops = analyse_loops(design)
     results: list[RequirementResult] = []
     for name, la in loops.items():
@@ -278,7 +282,7 @@ def check_design(design: Design) -> DesignCheck:
                                                      passed, unit, "min", detail))
             results.extend(_pole_results(design, lr, bases))
         if req.scenario is not None:
-            results.extend(_scenario_results(design))
+            results.extend(_scenario_results(design, result))
     return DesignCheck(design.name, str(design.path), loops, results)
 
 
@@ -335,7 +339,8 @@ def _margin_value(ms: MarginSet, key: str) -> float:
     return float(getattr(ms, key))
 
 
-def _scenario_results(design: Design) -> list[RequirementResult]:
+def _scenario_results(design: Design, result: SimulationResult | None
+                      ) -> list[RequirementResult]:
     from toolbox.run import run_design
 
     req = design.requirements.scenario
@@ -352,7 +357,8 @@ def _scenario_results(design: Design) -> list[RequirementResult]:
     if req.final_position_error_m is not None and speed:
         raise DesignError(where, "requirements.scenario.final_position_error_m",
                           f"applies to position scenarios, not to scenario.kind = {kind!r}")
-    result = run_design(design)
+    if result is None:
+        result = run_design(design)
     ok_run = result.status.ok
     note = "" if ok_run else result.status.message
     out: list[RequirementResult] = []

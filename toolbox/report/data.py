@@ -99,46 +99,46 @@ def collect(path: Path, slug: str, key: str) -> ReportData:
 
     failures: dict[str, Failure] = {}
     seconds: dict[str, float] = {}
-    design = result = check = comparison = None
 
-    t0 = time.perf_counter()
-    try:
+    def stage(name: str, run, module: str = "") -> Any:
+        """Time one stage; a failure is recorded for the page, never raised."""
+        t0 = time.perf_counter()
+        try:
+            return run()
+        except Exception as exc:
+            failures[name] = failure_of(name, exc, module)
+            return None
+        finally:
+            seconds[name] = time.perf_counter() - t0
+
+    def load():
         from toolbox.design import load_design
 
-        design = load_design(path)
-    except Exception as exc:
-        failures["load"] = failure_of("load", exc)
-    seconds["load"] = time.perf_counter() - t0
+        return load_design(path)
 
+    def simulate():
+        from toolbox.run import run_design
+
+        return run_design(design)
+
+    def check():
+        from toolbox.analysis.check import check_design
+
+        return check_design(design, result)  # reuses the run for scenario requirements
+
+    def compare():
+        from toolbox.compare import compare_design
+
+        return compare_design(design)
+
+    design = stage("load", load)
+    result = checked = comparison = None
     if design is not None:
-        t0 = time.perf_counter()
-        try:
-            from toolbox.run import run_design
-
-            result = run_design(design)
-        except Exception as exc:
-            failures["simulate"] = failure_of("simulate", exc)
-        seconds["simulate"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        try:
-            from toolbox.analysis.check import check_design
-
-            check = check_design(design)
-        except Exception as exc:
-            failures["check"] = failure_of("check", exc, "toolbox.analysis")
-        seconds["check"] = time.perf_counter() - t0
-
+        result = stage("simulate", simulate)
+        checked = stage("check", check, "toolbox.analysis")
         if getattr(design, "mpc", None) is not None:
-            t0 = time.perf_counter()
-            try:
-                from toolbox.compare import compare_design
-
-                comparison = compare_design(design)
-            except Exception as exc:
-                failures["compare"] = failure_of("compare", exc, "toolbox.compare")
-            seconds["compare"] = time.perf_counter() - t0
+            comparison = stage("compare", compare, "toolbox.compare")
 
     return ReportData(path=path, slug=slug, key=key, provenance=provenance(path), design=design,
-                      result=result, check=check, comparison=comparison, failures=failures,
+                      result=result, check=checked, comparison=comparison, failures=failures,
                       seconds=seconds)
