@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import ROOT
+from tests_helpers import assert_tight_ackermann_limits_hold
 
 from toolbox.design import load_design
 from toolbox.mpc import mpc_closed_loop, mpc_controller, simulate_mpc
@@ -202,18 +203,7 @@ def test_tight_constraints_hold_at_every_step(tmp_path):
                         "steering_deg = 30.0\nsteering_rate_deg_s = 90.0\nspeed_min = -0.4 "),
                      c=("speed_max = 2.0", "speed_max = 0.4"),
                      d=("steering = 0.1 ", "steering = 0.1\nsteering_rate = 0.01 "))
-    result = simulate_mpc(design)
-    assert result.status.ok
-    assert set(_sources(result)) == {"mpc"}
-    tau, steer = result["tau"][1:], result["steering"][1:]
-    assert np.max(np.abs(tau)) <= 2.0
-    assert np.max(np.abs(steer)) <= math.radians(30.0)
-    held = steer[::50]
-    assert np.max(np.abs(np.diff(np.concatenate([[0.0], held])))) <= \
-        math.radians(90.0) * 0.05 + 1e-9
-    assert np.max(np.abs(result["v"])) <= 0.4 + 1e-3
-    assert np.max(np.abs(result["v"])) > 0.35  # the speed limit is active
-    assert _error(result) < 5e-3
+    assert_tight_ackermann_limits_hold(simulate_mpc(design))
 
 
 # ---- failures --------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 from conftest import ROOT
+from tests_helpers import assert_tight_ackermann_limits_hold
 
 from toolbox.design import load_design
 from toolbox.mpc import simulate_mpc
@@ -78,20 +79,7 @@ def test_condensed_closed_loop_keeps_the_tight_constraints():
     final error < 5 mm, no fallback."""
     design = load_design(COMPARE / "ackermann_polar.toml")
     mpc = dataclasses.replace(_tight(design.mpc), qp_solver="daqp")
-    result = simulate_mpc(dataclasses.replace(design, mpc=mpc))
-    assert result.status.ok
-    assert {e["source"] for e in result.meta["controller_log"]} == {"mpc"}
-    tau, steer = result["tau"][1:], result["steering"][1:]
-    assert np.max(np.abs(tau)) <= 2.0
-    assert np.max(np.abs(steer)) <= math.radians(30.0)
-    held = steer[::50]
-    assert np.max(np.abs(np.diff(np.concatenate([[0.0], held])))) <= \
-        math.radians(90.0) * 0.05 + 1e-9
-    assert np.max(np.abs(result["v"])) <= 0.4 + 1e-3
-    assert np.max(np.abs(result["v"])) > 0.35
-    error = math.hypot(result.final("x") - result.final("x_ref"),
-                       result.final("y") - result.final("y_ref"))
-    assert error < 5e-3
+    assert_tight_ackermann_limits_hold(simulate_mpc(dataclasses.replace(design, mpc=mpc)))
 
 
 @pytest.mark.parametrize("name", ["ackermann_polar", "diffdrive_point"])
