@@ -113,3 +113,10 @@ def test_ackermann_csv_has_its_columns(tmp_path):
     simulate_design(ROOT / "designs/seed/ackermann_speed.toml", csv_path=csv)
     header = csv.read_text().splitlines()[0].split(",")
     assert header[:8] == ["t", "x", "y", "theta", "v", "omega", "tau", "steering"]
+
+
+def test_a_misspelt_required_key_is_named(tmp_path):
+    path = _write(tmp_path, GOOD.replace("kp = 1.0", "kpp = 1.0", 1))
+    with pytest.raises(DesignError, match=r"control\.wheels\.kp is required \(found "
+                                          r"'control\.wheels\.kpp': misspelt\?\)"):
+        load_design(path)

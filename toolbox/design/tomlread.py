@@ -41,7 +41,10 @@ class Table:
         if name in self.data:
             return self.data[name]
         if default is _MISSING:
-            raise self.error(name, "is required")
+            # a missing key is most often a misspelt one: name it
+            close = difflib.get_close_matches(name, [k for k in self.data if k != name], n=1)
+            hint = f" (found {self.key(close[0])!r}: misspelt?)" if close else ""
+            raise self.error(name, f"is required{hint}")
         return default
 
     def number(self, name: str, default: Any = _MISSING, *, positive: bool = False,
