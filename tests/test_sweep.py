@@ -220,3 +220,21 @@ def test_sweep_command_json_and_exit_codes(tmp_path, capsys):
     assert len(err) == 1 and "has no [uncertainty] section" in err[0]
     assert main(["sweep", str(path), "--workers", "0"]) == 2
 
+
+
+@pytest.mark.parametrize("case", range(40))
+def test_ranks_equal_scipy_rankdata(case):
+    """The sensitivity's own average ranks against scipy.stats.rankdata (the oracle), on draws
+    with many ties, infinities and the empty and one-element edge cases: exactly equal (the
+    ranks are integers or halves, exact in binary)."""
+    from scipy.stats import rankdata
+
+    from toolbox.robust.sensitivity import _ranks
+
+    rng = np.random.default_rng(case)
+    n = [0, 1, 2][case] if case < 3 else int(rng.integers(3, 400))
+    x = rng.integers(0, max(1, n // 4 + 1), n).astype(float)  # ties in plenty
+    x[rng.random(n) < 0.1] = np.inf
+    if case % 2:
+        x = x + rng.standard_normal(n)  # mostly distinct values
+    assert np.array_equal(_ranks(x), rankdata(x, method="average"))

@@ -40,13 +40,27 @@ def compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
+# (function, its serialisation's SHA-256) by id: asking whether a function is compiled yet and
+# then compiling it serialised it twice (a tenth of a second each for the MPC's line search)
+_SERIALIZED: dict[int, tuple[ca.Function, hashlib._Hash]] = {}
+
+
+def _content_hash(fn: ca.Function) -> hashlib._Hash:
+    """A SHA-256 fed with ``fn``'s serialisation (a copy: the caller may go on feeding it)."""
+    hit = _SERIALIZED.get(id(fn))
+    if hit is None or hit[0] is not fn:  # the function itself is kept: its id stays its own
+        if len(_SERIALIZED) >= 32:
+            _SERIALIZED.pop(next(iter(_SERIALIZED)))
+        hit = _SERIALIZED[id(fn)] = (fn, hashlib.sha256(fn.serialize().encode()))
+    return hit[1].copy()
+
+
 def cached_path(fn: ca.Function, level: str = "-O2") -> Path | None:
     """Where the compiled twin of ``fn`` is (or will be) cached; None without a compiler."""
     cc = compiler()
     if cc is None:
         return None
-    digest = hashlib.sha256()
-    digest.update(fn.serialize().encode())
+    digest = _content_hash(fn)
     digest.update(" ".join((cc, level, *FLAGS, ca.__version__)).encode())
     return cache_dir() / f"{fn.name()}_{digest.hexdigest()[:20]}.so"
 

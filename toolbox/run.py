@@ -91,3 +91,33 @@ def check_run(design: Design, result: SimulationResult | None = None):
         raise AnalysisError(f"{design.path}: the loop analysis failed numerically "
                             f"({type(exc).__name__}: {exc}); the loops of this design are "
                             "numerically degenerate") from exc
+
+
+def check_cost(design: Design) -> float:
+    """A rough cost of ``check_run(design)`` [s of CPU on this project's machines], only to
+    start the longest designs first: a sweep of [requirements.robust] (its samples' runs and
+    margins), an MPC's build, the 2x2 wheel loop's analysis, a scenario's simulation."""
+    sim = design.simulation
+    steps = sim.duration / sim.dt * max(1, sim.substeps)
+    cost = 0.25 if design.kind == "diffdrive" else 0.05  # margins and self-checks
+    req = design.requirements
+    if req is not None and req.scenario is not None:
+        cost += steps * (2e-5 if design.controller == "mpc" else 2e-6)
+        cost += 0.5 if design.controller == "mpc" else 0.0
+    if getattr(design, "robust", None) is not None and design.uncertainty is not None:
+        cost += design.uncertainty.samples * (steps * 5e-7 + 2e-3)
+    return cost
+
+
+def check_runs(designs: list[Design], jobs: int | None = None) -> list:
+    """``[check_run(d) for d in designs]``, on ``jobs`` worker processes (default: the cores
+    available): the same results in the same order, the first error (in design order) raised,
+    warnings passed on as a serial run gives them (``toolbox.parallel``)."""
+    from toolbox.analysis.check import analysis_key
+    from toolbox.parallel import available_cores, ordered_map
+
+    jobs = available_cores() if jobs is None else jobs
+    if jobs > 1 and any(getattr(d, "robust", None) is not None for d in designs):
+        import toolbox.robust.gate  # noqa: F401  # once here, not once per worker
+    # designs whose loops are alike in one worker: it analyses them once (check.py's cache)
+    return ordered_map(check_run, designs, jobs, cost=check_cost, group=analysis_key)

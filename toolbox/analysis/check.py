@@ -163,11 +163,15 @@ class DesignCheck:
 # ---- analysis ----------------------------------------------------------------------------
 def analyse_loops(design: Design) -> dict[str, LoopAnalysis]:
     """Margins and self-checks of every loop of ``design`` (cached on the loop's numbers)."""
+    return dict(_analyse_cached(analysis_key(design), design))
+
+
+def analysis_key(design: Design) -> tuple:
+    """The numbers that define ``design``'s loops: designs with equal keys share an analysis."""
     sim = design.simulation
     gains = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
-    key = (design.robot, gains, sim.dt, sim.integrator, sim.substeps,
-           design.encoder if design.kind == "diffdrive" else "")
-    return dict(_analyse_cached(key, design))
+    return (design.robot, gains, sim.dt, sim.integrator, sim.substeps,
+            design.encoder if design.kind == "diffdrive" else "")
 
 
 def _analyse_cached(key, design: Design):

@@ -1,9 +1,11 @@
-"""``toolbox check [PATH ...] [--junit FILE] [--json FILE]``: the CI gate.
+"""``toolbox check [PATH ...] [--junit FILE] [--json FILE] [--quiet] [--jobs N]``: the CI gate.
 
 Exit 0 when every requirement of every design holds, 1 when any fails (an unstable loop or a
 self-check disagreement is a failure too), 2 on bad input (any design file that does not load,
 an output that cannot be written: checked before any work, nothing written), 3 on an internal
 error.
+``--jobs`` runs the designs in worker processes; the output and the exit status are those of a
+serial run (``--jobs 1``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ EXAMPLE = """exit status: 0 every requirement holds, 1 one fails, 2 bad input.
 
 example:
   toolbox check designs/ --junit check.xml --json check.json
-  toolbox check designs/designed/ackermann_speed_bode.toml --quiet
+  toolbox check designs/designed/ackermann_speed_bode.toml --quiet --jobs 1
 """
 
 
@@ -30,6 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true",
                         help="print only the failing rows (and their design's line) and the "
                         "summary line")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="worker processes (default: the cores available); the output is "
+                        "the same for any N")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,15 +46,18 @@ def run(args: argparse.Namespace) -> int:
     )
     from toolbox.cli import warn_design
     from toolbox.design import load_design
+    from toolbox.errors import ToolboxError
     from toolbox.outputs import atomic_write_text, check_outputs
-    from toolbox.run import check_run
+    from toolbox.run import check_runs
 
+    if args.jobs is not None and args.jobs < 1:
+        raise ToolboxError(f"--jobs must be at least 1, got {args.jobs}")
     check_outputs([(args.junit, "--junit", ()), (args.json, "--json", ())])
     files = collect_design_files(args.paths)
     designs = [load_design(f) for f in files]  # any bad file: exit 2 before any output
     for design in designs:
         warn_design(args, design)
-    results = [check_run(d) for d in designs]
+    results = check_runs(designs, args.jobs)
     if args.junit:
         atomic_write_text(args.junit, junit_xml(results))
     if args.json:

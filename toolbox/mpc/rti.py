@@ -84,12 +84,14 @@ class RtiSolver:
         self.ocp = ocp
         n = ocp.horizon
         ls = _LineSearchParts(ocp, jit, jit_required) if line_search else None
+        # one condensing for the announcement and the step (building it costs ~0.2 s)
+        cq = CondensedQp(ocp) if qp_solver == "daqp" else None
         if jit:
-            announce_first_build(_jit_functions(ocp, qp_solver, ls))
+            announce_first_build(_jit_functions(ocp, qp_solver, ls, cq))
         if ls is not None:
             ls.build()
-        if qp_solver == "daqp":
-            self.function = _condensed_step(ocp, jit, ls, jit_required)
+        if cq is not None:
+            self.function = _condensed_step(ocp, jit, ls, jit_required, cq)
         else:
             self.function = _sparse_step(ocp, qp_solver, hpipm, jit, ls, jit_required)
         self.max_iterations = max_iterations
@@ -175,11 +177,12 @@ class _LineSearchParts:
         return self.search.step(w, x0, ref, du, theta, self.full, self.shorter)
 
 
-def _jit_functions(ocp: Ocp, qp_solver: str, ls: _LineSearchParts | None
-                   ) -> list[tuple[ca.Function, str]]:
-    """The functions that ``jit`` compiles, with their optimisation levels."""
+def _jit_functions(ocp: Ocp, qp_solver: str, ls: _LineSearchParts | None,
+                   cq: CondensedQp | None = None) -> list[tuple[ca.Function, str]]:
+    """The functions that ``jit`` compiles, with their optimisation levels (``cq``: the
+    condensing the step will use, so that it is built once)."""
     if qp_solver == "daqp":
-        cq = CondensedQp(ocp)
+        cq = cq if cq is not None else CondensedQp(ocp)
         out = [(cq.data, "-O1"), (cq.expand, "-O1")]
     else:
         out = [(ocp.qp_data, "-O2")]
@@ -219,9 +222,9 @@ def _inverse_ranges(ocp: Ocp) -> np.ndarray:
 
 
 def _condensed_step(ocp: Ocp, jit: bool, ls: _LineSearchParts | None = None,
-                    required: bool = True) -> ca.Function:
+                    required: bool = True, cq: CondensedQp | None = None) -> ca.Function:
     """QP data condensed onto the inputs (``condense.py``), DAQP, the states expanded."""
-    cq = CondensedQp(ocp)
+    cq = cq if cq is not None else CondensedQp(ocp)
     data, expand = cq.data, cq.expand
     if jit:
         data = cached_compile(data, required=required, announce=False)

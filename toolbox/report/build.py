@@ -304,35 +304,9 @@ def _worker_init() -> None:
     # a worker's stderr is the terminal: numerical warnings would print there raw, between
     # the progress lines (the report's numbers are checked for finiteness where they are shown)
     warnings.simplefilter("ignore")
-    _stop_with_parent()
+    from toolbox.parallel import stop_with_parent
 
-
-def _stop_with_parent() -> None:
-    """End this worker as soon as the main process ends, even when that one is killed (a
-    worker would otherwise finish its design and write for up to seconds): the kernel's
-    parent-death signal on Linux, and a thread that watches the parent everywhere."""
-    import signal
-    import threading
-
-    parent = os.getppid()
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, int(signal.SIGKILL), 0, 0, 0)
-    except (OSError, AttributeError):  # not Linux: the thread below does it
-        pass
-    if os.getppid() != parent:  # the parent died before the signal was armed
-        os._exit(1)
-
-    def watch() -> None:
-        while True:
-            time.sleep(0.05)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="stop-with-parent", daemon=True).start()
+    stop_with_parent()
 
 
 def _run_parallel(todo: list[tuple[Path, str]], slugs: dict[Path, str], out: Path, n_jobs: int,

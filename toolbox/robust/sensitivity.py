@@ -23,9 +23,22 @@ import numpy as np
 
 
 def _ranks(x: np.ndarray) -> np.ndarray:
-    from scipy.stats import rankdata
-
-    return rankdata(x, method="average")
+    """Average ranks (1-based, ties share their mean rank) of a 1-D array without NaN: what
+    ``scipy.stats.rankdata(x, method="average")`` returns (``tests/test_robust_sweep.py``
+    compares them), without importing ``scipy.stats`` (about 0.8 s, a sixth of a
+    ``toolbox check designs/``)."""
+    x = np.asarray(x)
+    n = x.size
+    order = np.argsort(x, kind="stable")
+    y = x[order]
+    first = np.concatenate(([True], y[:-1] != y[1:])) if n else np.zeros(0, bool)
+    starts = np.flatnonzero(first)
+    counts = np.diff(starts, append=n)
+    # a tie group from start s of c members has ranks s+1 .. s+c: their mean is exact in binary
+    mean = (starts + 1) + (counts.astype(float) - 1) / 2
+    ranks = np.empty(n)
+    ranks[order] = np.repeat(mean, counts)
+    return ranks
 
 
 def rank_correlations(values: np.ndarray, metric: np.ndarray) -> np.ndarray:
