@@ -18,6 +18,7 @@ unchanged; the probe records errors and image states into the DOM at ``load``, a
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -440,3 +441,130 @@ def test_root_locus_goal_region_comes_from_the_pole_requirements():
     design = load_design(ROOT / "designs/designed/ackermann_speed_rootlocus.toml")
     assert goals_for(design, "speed") == {"zeta": 0.65, "wn": 3.5}
     assert goals_for(load_design(ROOT / "designs/seed/ackermann_speed.toml"), "speed") is None
+
+
+# ---- captions and unstable loops -------------------------------------------------------------
+PREPOSITIONS = {"of", "with", "in", "on", "at", "for", "to", "by", "from", "over"}
+ARTICLES = {"the", "a", "an"}
+CONJUNCTIONS = {"and", "or"}
+
+
+def caption_problems(caption: str) -> list[str]:
+    """Doubled words ("the the"); a word left out between two small words ("of with",
+    "the and", "and or": an article or a preposition needs its noun, two conjunctions a word
+    between them); a preposition or an article before punctuation or at the end ("plot of.");
+    empty brackets."""
+    words = re.findall(r"[A-Za-z]+|[^\sA-Za-z]", caption)
+    out = []
+    for a, b in itertools.pairwise(words):
+        la, lb = a.lower(), b.lower()
+        if la == lb and la.isalpha():
+            out.append(f"doubled {a!r}")
+        elif (la in ARTICLES and lb in ARTICLES | PREPOSITIONS | CONJUNCTIONS) or \
+                (la in PREPOSITIONS and lb in PREPOSITIONS | CONJUNCTIONS) or \
+                (la in CONJUNCTIONS and lb in CONJUNCTIONS):
+            out.append(f"{a} {b}")
+        elif la in ARTICLES | PREPOSITIONS and b in ",.;:)":
+            out.append(f"{a}{b}")
+    if words and words[-1].lower() in ARTICLES | PREPOSITIONS:
+        out.append(f"ends in {words[-1]!r}")
+    if re.search(r"\(\s*\)", caption):
+        out.append("empty brackets")
+    return out
+
+
+def test_caption_checker_finds_the_nyquist_caption_of_old():
+    assert caption_problems("speed: Nyquist plot of with the critical point -1.") == \
+        ["of with"]
+    assert caption_problems("the the plot") and caption_problems("a plot of.") and \
+        caption_problems("margins () marked") and caption_problems("marked as the")
+    assert caption_problems("Bode plot of the loop, continuous (solid) and as implemented "
+                            "(dashed), gain and phase margins marked.") == []
+
+
+def captions(page: str) -> dict[str, str]:
+    import html as html_
+
+    return {name: html_.unescape(text) for name, text in re.findall(
+        r'<figure data-figure="([^"]+)"[^>]*>.*?<figcaption>(.*?)</figcaption>', page, re.S)}
+
+
+def test_every_caption_of_every_page_reads_whole(reports):
+    """No word doubled or left out in any figure caption of any shipped design's page (the
+    Nyquist caption read "Nyquist plot of with the critical point -1")."""
+    out, run = reports
+    seen = 0
+    for entry in run.entries:
+        for name, caption in captions((out / entry.slug / "report.html").read_text()).items():
+            assert caption_problems(caption) == [], (entry.slug, name, caption)
+            seen += 1
+    assert seen > 15 * 5
+
+
+@pytest.fixture(scope="module")
+def unstable_page(tmp_path_factory):
+    """The page of the seed Ackermann speed design with kp = 400: its implemented loop is
+    unstable (a closed-loop pole at z = -1.00009), the torque limit keeps the run bounded."""
+    folder = tmp_path_factory.mktemp("unstable")
+    text = SPEED.read_text()
+    assert "\nkp = 2.0\n" in text
+    (folder / "designs").mkdir()
+    path = folder / "designs" / "unstable_speed.toml"
+    path.write_text(text.replace("\nkp = 2.0\n", "\nkp = 400.0\n", 1))
+    run = build_reports([folder / "designs"], folder / "reports", jobs=1)
+    (entry,) = run.entries
+    return path, folder / "reports" / entry.slug / "report.html"
+
+
+@needs_check
+def test_an_unstable_loop_reads_unstable_wherever_a_margin_would_be(unstable_page):
+    from toolbox.design import load_design
+
+    path, page_path = unstable_page
+    check = check_design(load_design(path))
+    la = check.loops["speed"]
+    assert la.continuous.stable and not la.implemented.stable  # the case this test is about
+    page = parse(page_path)
+    rows = rows_by_first(page.tables["margins-speed"])
+    margin_rows = [label for label in rows if "margin" in label and "self-check" not in label]
+    assert len(margin_rows) >= 6
+    for label in margin_rows:
+        assert rows[label][1][0] == "unstable", label  # as implemented: no number, inf or nan
+        assert rows[label][0][0] != "unstable", label  # continuous: stable, its numbers
+    assert rows["gain crossover [rad/s]"][0][0] == "2000"  # frequencies are not margins
+    reqs = {r[0][0]: r for r in page.tables["requirements-table"][1:]}
+    for r in check.requirements:
+        assert (reqs[r.name][1][0] == "unstable") == r.unstable, r.name
+    assert any(r.unstable for r in check.requirements)
+    caps = captions(page_path.read_text())
+    for fig in ("bode", "root_locus", "nyquist", "step"):
+        caption = caps[f"speed-{fig}"]
+        assert "The closed loop is UNSTABLE (as implemented): it has no margins." in caption
+        assert caption_problems(caption) == [], caption
+
+
+@needs_check
+def test_unstable_figures_say_so_in_their_titles_and_mark_no_margin(unstable_page):
+    from toolbox.analysis import plots
+    from toolbox.analysis.loops import design_loops
+    from toolbox.design import load_design
+    from toolbox.sim.plotting import text_problems
+
+    path, _ = unstable_page
+    design = load_design(path)
+    loop = design_loops(design)["speed"]
+    assert plots.unstable_bases(loop) == ("as implemented",)
+    figures = {"bode": plots.bode_figure(loop), "root_locus": plots.root_locus_figure(loop),
+               "nyquist": plots.nyquist_figure(loop), "step": plots.step_figure(loop, design)}
+    for name, fig in figures.items():
+        titles = " ".join(t.get_text() for t in fig.findobj(
+            lambda a: hasattr(a, "get_text")) if t.get_text())
+        assert "closed loop UNSTABLE (as implemented)" in titles.replace("\n", " "), name
+        assert text_problems(fig) == [], name
+    ax_m, ax_p = figures["bode"].axes
+    legend = " ".join(t.get_text() for ax in (ax_m, ax_p) for t in ax.get_legend().get_texts())
+    assert "implemented: closed loop UNSTABLE, no margins" in legend
+    assert "(implemented)" not in legend  # no GM / PM entry of the unstable basis
+    assert "PM 90.0 deg at 2000 rad/s (continuous)" in legend  # the stable one keeps its own
+    for fig in figures.values():
+        fig.clear()

@@ -98,9 +98,12 @@ class LoopAnalysis:
                 "continuous": _finite_or_none(self.loop_at_a_time_disk_margin[0]),
                 "implemented": _finite_or_none(self.loop_at_a_time_disk_margin[1]),
             }
-        if self.common is not None:
-            out["common"] = {"continuous": self.common[0].as_dict(),
-                             "implemented": self.common[1].as_dict()}
+        if self.common is not None:  # an unstable closed loop has no margins: None
+            out["common"] = {}
+            for basis in ("continuous", "implemented"):
+                doc = self.common_set(basis).as_dict()
+                out["common"][basis] = doc if self.margin_set(basis).stable else \
+                    _no_margins(doc)
         return out
 
 
@@ -563,6 +566,12 @@ def common_summary(cm: CommonMargins) -> str:
     if cm.dt > 0 and math.isfinite(cm.delay_margin_s):
         dm += f" ({cm.delay_margin_samples:.3g} samples)"
     return f"common (both wheels together): GM {gm}, PM {pm}, delay {dm}"
+
+
+def _no_margins(doc: dict) -> dict:
+    """A margins JSON of an unstable closed loop: every value None, none infinite (the
+    loop's ``stable`` says why)."""
+    return {**{k: None for k in doc}, "infinite": []}
 
 
 def _finite_or_none(x: float) -> float | None:

@@ -13,7 +13,10 @@ Conventions a control engineer expects, and the tests check:
   s-plane axes in rad/s; the view framed on the dominant poles, with a second panel for the
   rest when they are far apart; a near-z = 1 panel where fast sampling packs the slow poles;
 - step: spans a few settling times; rise time (10-90 %), settling time (2 %) and overshoot
-  drawn from ``step_info``, the numbers the report's table shows; the step amplitude stated.
+  drawn from ``step_info``, the numbers the report's table shows; the step amplitude stated;
+- an unstable closed loop has no margins: every title says "closed loop UNSTABLE" and on which
+  basis (``unstable_note``), and the Bode plot marks no margin for that basis, its legend says
+  why.
 """
 
 from __future__ import annotations
@@ -80,6 +83,22 @@ def single_views(loop: Loop) -> list[tuple[str, StateSpaceData, StateSpaceData]]
     return views
 
 
+def unstable_bases(loop: Loop) -> tuple[str, ...]:
+    """The bases ("continuous", "as implemented") on which ``loop``'s closed loop (unity
+    feedback, every channel closed) is unstable: the test of ``margins`` (``stable``)."""
+    from toolbox.analysis.stability import unstable_of
+
+    return tuple(label for label, ss in (("continuous", loop.continuous_ss),
+                                         ("as implemented", loop.implemented_ss))
+                 if unstable_of(ss.closed_loop_a(), ss.is_discrete).size)
+
+
+def unstable_note(loop: Loop) -> str:
+    """"closed loop UNSTABLE (as implemented)" and the like, or "" for a stable loop."""
+    bases = unstable_bases(loop)
+    return f"closed loop UNSTABLE ({' and '.join(bases)})" if bases else ""
+
+
 def _phase_branch(phase_deg: np.ndarray, w: np.ndarray, m: MarginSet) -> np.ndarray:
     """Shift an unwrapped phase by whole turns so that the phase margin reads against -180."""
     if math.isfinite(m.gain_crossover_rad_s) and math.isfinite(m.phase_margin_deg):
@@ -121,14 +140,19 @@ def bode_figure(loop: Loop, fig: Figure | None = None) -> Figure:
     what = (loop.description if loop.channels == 1 else
             "2x2 wheel loop, loop-at-a-time: each wheel with the other loop closed"
             + (" (left = right)" if len(views) == 1 else ""))
-    ax_m.set_title(f"Bode: {loop.name} ({what})")
+    note = unstable_note(loop)
+    ax_m.set_title(f"Bode: {loop.name} ({what})" + (f";\n{note}: no margins" if note else ""))
     _split_legends(ax_m, ax_p)
     return finish(fig)
 
 
 def _mark_margins(ax_m: Axes, ax_p: Axes, m: MarginSet, colour: str, name: str) -> None:
     """GM: a square at -GM dB on the phase crossover and a bar up to 0 dB; PM: a circle at
-    -180 + PM on the gain crossover and a bar from -180. Values go to the legend."""
+    -180 + PM on the gain crossover and a bar from -180. Values go to the legend. An unstable
+    closed loop has no margins: none is marked, the legend says so."""
+    if not m.stable:
+        ax_m.plot([], [], " ", label=f"{name}: closed loop UNSTABLE, no margins")
+        return
     if math.isfinite(m.gain_margin) and math.isfinite(m.phase_crossover_rad_s):
         wc, gm = m.phase_crossover_rad_s, m.gain_margin_db
         ax_m.plot([wc, wc], [-gm, 0.0], "-", color=colour, lw=2.0, alpha=0.6)
@@ -376,7 +400,8 @@ def root_locus_figure(loop: Loop, goals: dict | None = None, fig: Figure | None 
             ax.set_ylabel("Im z")
         ax.set_title(view.title)
         ax.grid(False)
-    fig.suptitle(f"Root locus: {loop.name} ({loop.description})")
+    note = unstable_note(loop)
+    fig.suptitle(f"Root locus: {loop.name} ({loop.description})" + (f";\n{note}" if note else ""))
     _figure_legend(fig, slots)
     return finish(fig)
 
@@ -419,7 +444,8 @@ def nyquist_figure(loop: Loop, fig: Figure | None = None) -> Figure:
     ax.set_ylabel("Im L")
     ax.grid(True, alpha=0.3)
     legend(ax, outside=False)
-    ax.set_title(f"Nyquist: {loop.name}")
+    note = unstable_note(loop)
+    ax.set_title(f"Nyquist: {loop.name}" + (f";\n{note}" if note else ""))
     return finish(fig)
 
 
@@ -621,8 +647,10 @@ def step_figure(loop: Loop, design: Design, fig: Figure | None = None,
     ax.grid(True, alpha=0.3)
     legend(ax, outside=True)
     scaled = " (scaled below the torque limit)" if any(c.scaled for c in channels) else ""
+    bad = "as implemented" in unstable_bases(loop)  # the prediction is the implemented loop's
     ax.set_title(f"Step of {amplitudes}{scaled}: loop {loop.name}, linear prediction vs "
-                 "simulation")
+                 "simulation" + (";\nclosed loop UNSTABLE (as implemented): the prediction "
+                                 "diverges" if bad else ""))
     return finish(fig)
 
 

@@ -45,8 +45,10 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
                                 + text.replace(", disk ", ", multivariable disk "))
                     lines.append(f"  loop {name:11s} {basis:11s} {text}")
                     if getattr(la, "common", None) is not None:
-                        lines.append(f"  loop {name:11s} {basis:11s} "
-                                     f"{common_summary(la.common_set(basis))}")
+                        common = (common_summary(la.common_set(basis))
+                                  if la.margin_set(basis).stable else
+                                  "common (both wheels together): UNSTABLE, no margins")
+                        lines.append(f"  loop {name:11s} {basis:11s} {common}")
         lines.append(f"  {'requirement':{width}s} {'value':>12s} {'limit':>12s}  unit     pass")
         for r in check.requirements:
             if quiet and r.passed:

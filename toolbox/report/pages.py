@@ -259,12 +259,25 @@ def margin_rows(analysis: Any) -> list[tuple[str, str, Any, Any]]:
     return rows
 
 
+UNSTABLE = "unstable"  # in place of every margin of an unstable closed loop
+
+
+def margin_cell(value: Any, key: str, stable: bool) -> str:
+    """A margin's cell: ``unstable`` where the closed loop is (it has no margins; crossover
+    frequencies, which are not margins, keep their value), else the value."""
+    if not stable and not key.endswith("_rad_s"):
+        return f'<td class="unstable">{UNSTABLE}</td>'
+    return cell(value)
+
+
 def margin_table(analysis: Any, loop_name: str) -> str:
     """Margins continuous versus as implemented (sampled, delayed), and the self-check."""
     cont, impl = analysis.continuous, analysis.implemented
     rows = [[cell("closed loop stable"), cell(bool(cont.stable)), cell(bool(impl.stable))]]
     for key, label, a, b in margin_rows(analysis):
-        rows.append([f'<td data-key="{esc(key)}">{esc(label)}</td>', cell(a), cell(b)])
+        rows.append([f'<td data-key="{esc(key)}">{esc(label)}</td>',
+                     margin_cell(a, key, bool(cont.stable)),
+                     margin_cell(b, key, bool(impl.stable))])
     poles = [", ".join(f"{p:.6g}" for p in ms.unstable_poles) or "none" for ms in (cont, impl)]
     rows.append([cell("unstable closed-loop poles"), cell(poles[0]), cell(poles[1])])
     ok = bool(analysis.selfcheck_ok)
@@ -279,7 +292,8 @@ def margin_table(analysis: Any, loop_name: str) -> str:
         body += "<ul>" + "".join(f"<li class=\"fail\">{esc(f)}</li>"
                                  for f in analysis.selfcheck_failures()) + "</ul>"
     notes = [(basis, n) for basis, ms in (("continuous", cont), ("as implemented", impl))
-             for n in getattr(ms, "notes", ())]
+             for n in (getattr(ms, "notes", ()) if ms.stable else
+                       ("closed loop unstable: no margins (the poles above)",))]
     if notes:
         body += "<ul>" + "".join(f"<li><b>{esc(basis)}:</b> {esc(n)}</li>"
                                  for basis, n in dict.fromkeys(notes)) + "</ul>"
@@ -324,16 +338,20 @@ def loop_figures(name: str, loop: Any, design: Any, cache: Any = None) -> str:
     goal_text = ("and the goal region" if goals else
                  "(no pole goal stated in the design, so no goal region)")
     mimo = getattr(loop, "channels", 1) != 1
-    views = "its loop-at-a-time views (each wheel with the other closed), " if mimo else ""
+    subject = ("its loop-at-a-time views (each wheel with the other closed)" if mimo
+               else "the loop")
+    unstable = unstable_sentence(plots, loop)
     figures = [
         ("bode", lambda: plots.bode_figure(loop),
-         f"Bode plot of {views}continuous (solid) and as implemented (dashed), gain and phase "
-         "margins marked."),
+         f"Bode plot of {subject}, continuous (solid) and as implemented (dashed), gain and "
+         "phase margins marked" + (" where the closed loop is stable." if unstable else ".")
+         + unstable),
         ("root_locus", lambda: plots.root_locus_figure(loop, goals=goals),
          "Root locus: open-loop poles x, zeros o, the design's closed-loop poles as filled "
-         f"squares, damping and natural-frequency grid {goal_text}."),
+         f"squares, damping and natural-frequency grid {goal_text}." + unstable),
         ("nyquist", lambda: plots.nyquist_figure(loop),
-         f"Nyquist plot of {views}with the critical point -1."),
+         f"Nyquist plot of {subject}, continuous (solid) and as implemented (dashed), with "
+         "the critical point -1 and the unit circle." + unstable),
     ]
     parts = []
     for fig_name, draw, caption in figures:
@@ -348,6 +366,14 @@ def loop_figures(name: str, loop: Any, design: Any, cache: Any = None) -> str:
     if name in STEP_LOOPS:
         parts.append(guarded(lambda: step_part(plots, name, loop, design), "the step plot"))
     return "".join(parts)
+
+
+def unstable_sentence(plots: Any, loop: Any) -> str:
+    """" The closed loop is UNSTABLE (as implemented): it has no margins." or "" (a caption's
+    last sentence; ``plots.unstable_bases`` decides, the test ``check`` uses)."""
+    bases = plots.unstable_bases(loop)
+    return (f" The closed loop is UNSTABLE ({' and '.join(bases)}): it has no margins."
+            if bases else "")
 
 
 def _embed_cached(embed_png, cache, what, make, name, caption) -> str:
@@ -383,7 +409,7 @@ def step_part(plots: Any, name: str, loop: Any, design: Any) -> str:
     body = embed(fig, f"{name}-step",
                  f"{name}: step response, linear prediction (dashed) over the simulated run "
                  "(true speed solid, measured thin); rise time, settling time and peak of the "
-                 "prediction marked (the numbers of the table).")
+                 "prediction marked (the numbers of the table)." + unstable_sentence(plots, loop))
     return body + table(headers, rows, css_id=f"step-{name}")
 
 
@@ -595,7 +621,9 @@ def requirements_section(data: ReportData) -> str:
     rows = []
     for r in reqs:
         sense = {"min": "≥", "max": "≤"}.get(getattr(r, "sense", ""), "")
-        rows.append([cell(r.name), cell(float(r.value)), cell(sense), cell(float(r.limit)),
+        value = f'<td class="unstable">{UNSTABLE}</td>' if getattr(r, "unstable", False) \
+            else cell(float(r.value))  # a margin of an unstable closed loop: none
+        rows.append([cell(r.name), value, cell(sense), cell(float(r.limit)),
                      cell(getattr(r, "unit", "")),
                      raw_cell(status_badge("pass" if bool(r.passed) else "fail")),
                      cell(getattr(r, "detail", ""))])
