@@ -191,3 +191,75 @@ def test_a_fine_encoder_s_growing_count_is_not_divergence():
     # more than one revolution of a 1e6-tick wheel: its count passed 1e6
     assert max(abs(result.final("phi_left")), abs(result.final("phi_right"))) > 2 * math.pi
 
+
+
+def _unstable_copy(tmp_path, name: str, old: str, new: str):
+    text = (ROOT / "designs" / "seed" / f"{name}.toml").read_text()
+    assert old in text
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+def _implemented_closed_loop_poles(design, name: str) -> np.ndarray:
+    """The oracle: python-control's closed loop of the design's implemented loop."""
+    import control as ct
+
+    from toolbox.analysis.loops import design_loops
+
+    loop = design_loops(design)[name].implemented
+    return ct.poles(ct.feedback(loop, np.eye(loop.ninputs)))
+
+
+def test_simulate_warns_once_when_the_implemented_loop_is_unstable_but_completes(tmp_path,
+                                                                                  capsys):
+    """kp = 400 on the seed car: a closed-loop pole just beyond z = -1, but the 5 N m torque
+    limit bounds the run, which completes. One warning line names the loop and its poles, the
+    summary says it, and the exit status is 0 (the run completed; check is what fails it)."""
+    from toolbox.cli import main
+
+    path = _unstable_copy(tmp_path, "ackermann_speed", "\nkp = 2.0\n", "\nkp = 400.0\n")
+    poles = _implemented_closed_loop_poles(load_design(path), "speed")
+    assert np.max(np.abs(poles)) > 1  # unstable by python-control's reckoning
+    assert main(["simulate", str(path)]) == 0
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("toolbox simulate: warning: ")
+    assert "loop speed is UNSTABLE as implemented (closed-loop poles -1.00" in err[0]
+    assert "completed 5 s" in captured.out.splitlines()[0]
+    line = next(ln for ln in captured.out.splitlines() if ln.strip().startswith("closed loop"))
+    assert "UNSTABLE as implemented: loop speed, poles -1.00" in line
+    assert "bounded by the limits" in line
+    # the stable seed design: no warning, no such line
+    assert main(["simulate", str(ROOT / "designs" / "seed" / "ackermann_speed.toml")]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and "UNSTABLE" not in captured.out
+
+
+def test_a_diverged_run_exits_1_and_keeps_its_outputs(tmp_path, capsys):
+    """kp = 40 on the seed wheels: the 2x2 loop is unstable and the run diverges. Exit 1, as
+    for a failing requirement (README, exit status: a reported run that fails), not 2 (the file
+    is valid, and the CSV of the run up to the divergence is written) nor 3."""
+    from toolbox.cli import main
+
+    path = _unstable_copy(tmp_path, "diffdrive_wheel_speed", "kp = 1.0", "kp = 40.0")
+    assert np.max(np.abs(_implemented_closed_loop_poles(load_design(path), "wheels"))) > 1
+    csv = tmp_path / "run.csv"
+    assert main(["simulate", str(path), "--csv", str(csv)]) == 1
+    captured = capsys.readouterr()
+    assert "stopped at t = " in captured.out and "diverged" in captured.out
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "loop wheels is UNSTABLE as implemented" in err[0]
+    assert "the run diverged" in err[0]
+    rows = csv.read_text().splitlines()
+    assert rows[0].startswith("t,") and 1 < len(rows) < 20
+
+
+def test_the_mpc_runs_no_pid_loop_so_no_instability_is_claimed():
+    from toolbox.run import unstable_loops
+
+    design = load_design(ROOT / "designs" / "compare" / "f1tenth_point.toml")
+    assert design.controller == "mpc"
+    hot = replace(design, speed_pid=replace(design.speed_pid, kp=1e4))
+    assert unstable_loops(replace(hot, controller="polar_pid"))[0][0] == "speed"
+    assert unstable_loops(hot) == ()

@@ -3,11 +3,12 @@
 Each subcommand lives in ``toolbox/commands/<name>.py`` with ``configure(parser)`` and
 ``run(args) -> int``; only the chosen one is imported, so ``toolbox --help`` stays fast.
 
-Exit codes (``toolbox.errors.ExitCode``): 0 every requirement holds, 1 a requirement fails,
-2 bad input or an error the user can act on (one line on stderr, no traceback), 3 an internal
-error (one line saying so and where the traceback was saved), 130 interrupted, 141 stdout
-closed by its reader. Warnings of the numerical libraries never reach the terminal raw: they
-are counted in one line (``WMR_TOOLBOX_DEBUG=1`` shows them, and tracebacks, as they are).
+Exit codes (``toolbox.errors.ExitCode``): 0 every requirement holds (the run completed), 1 a
+requirement fails (the run diverged), 2 bad input or an error the user can act on (one line on
+stderr, no traceback), 3 an internal error (one line saying so and where the traceback was
+saved), 130 interrupted, 141 stdout closed by its reader. Warnings of the numerical libraries
+never reach the terminal raw: they are counted in one line (``WMR_TOOLBOX_DEBUG=1`` shows them,
+and tracebacks, as they are).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ COMMANDS: dict[str, str] = {
 }
 EXIT_CODES = """exit status:
   0    every requirement holds (or the command succeeded)
-  1    a requirement fails
+  1    a requirement fails (simulate: the run diverged)
   2    bad input, or an error you can act on (one line on stderr)
   3    internal error (a bug: one line says where the traceback was saved)
   130  interrupted; 141 the reader of the output went away (e.g. | head)"""

@@ -3,7 +3,8 @@
 Exit codes of every command (``toolbox.cli``):
 
 - ``OK`` (0): every requirement holds (or the command has none and succeeded);
-- ``FAILED`` (1): a requirement fails (``check``, ``report``);
+- ``FAILED`` (1): a requirement fails (``check``, ``report``), or a run fails (``simulate`` of
+  a run that diverged or went non-finite);
 - ``BAD_INPUT`` (2): bad input or an error the user can act on (a ``ToolboxError``: a design
   file that is not valid, an output that cannot be written, a degenerate design);
 - ``INTERNAL`` (3): an internal error (a bug): one line says so and where the traceback went;

@@ -34,12 +34,49 @@ def run_design(design: Design, *, integrator: str | None = None,
     meta = {"design": design.name, "path": str(design.path),
             "integrator": loop.integrator, "encoder": loop.encoder_mode if
             design.kind == "diffdrive" else "none (true pose and speed)", "mode": design.mode,
-            "controller": design.controller, "controller_label": design.controller_label}
+            "controller": design.controller, "controller_label": design.controller_label,
+            "unstable_loops": unstable_loops(design, integrator=integrator, encoder=encoder)}
     if design.controller == "mpc":
         from toolbox.mpc import simulate_mpc
 
         return simulate_mpc(design, meta=meta, **changes)
     return simulate(loop, design.simulation.duration, meta=meta)
+
+
+def unstable_loops(design: Design, *, integrator: str | None = None,
+                   encoder: str | None = None) -> tuple[tuple[str, tuple[complex, ...]], ...]:
+    """(loop, its closed-loop poles on or beyond the stability boundary) of the PID loop the
+    simulator runs, when it is unstable as implemented: ``speed`` (Ackermann) or ``wheels``
+    (the 2x2 wheel loop; its single-loop views share its closed loop). Empty when stable, and
+    for the MPC, which commands the torques itself. A torque limit can hold an unstable loop
+    in a limit cycle that completes: the run's summary says so (``summary_text``)."""
+    if design.controller == "mpc":
+        return ()
+    import dataclasses
+
+    import numpy as np
+
+    from toolbox.analysis.loops import design_loops
+    from toolbox.analysis.stability import unstable_of
+
+    if integrator is not None:  # the loop as this run runs it
+        design = dataclasses.replace(design, simulation=dataclasses.replace(
+            design.simulation, integrator=integrator))
+    if encoder is not None:
+        design = dataclasses.replace(design, encoder=encoder)
+    name = "speed" if design.kind == "ackermann" else "wheels"
+    try:
+        ss = design_loops(design)[name].implemented_ss
+        bad = unstable_of(ss.closed_loop_a(), ss.is_discrete)
+    except (ArithmeticError, np.linalg.LinAlgError):  # a degenerate loop: check reports it
+        return ()
+    return ((name, tuple(complex(p) for p in bad)),) if bad.size else ()
+
+
+def unstable_text(loops: tuple[tuple[str, tuple[complex, ...]], ...]) -> str:
+    """One line on the unstable loops of ``unstable_loops`` ("" for none)."""
+    return "; ".join(f"loop {name} is UNSTABLE as implemented (closed-loop poles "
+                     + ", ".join(f"{p:.6g}" for p in poles) + ")" for name, poles in loops)
 
 
 def output_checks(csv_path: Any, plot_path: Any) -> list[tuple[Any, str, tuple[str, ...]]]:

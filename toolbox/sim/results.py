@@ -255,6 +255,11 @@ class SimulationResult:
         if "controller" in self.meta:  # which controller ran (polar + PID, PID, MPC)
             label = self.meta.get("controller_label", self.meta["controller"])
             lines.append(f"  {'controller':28s} {label}")
+        for name, poles in self.meta.get("unstable_loops", ()):  # run.unstable_loops
+            lines.append(f"  {'closed loop':28s} UNSTABLE as implemented: loop {name}, poles "
+                         + ", ".join(f"{p:.6g}" for p in poles)
+                         + ("; this run is bounded by the limits, not by the design"
+                            if self.status.ok else ""))
         for key, value in self.summary().items():
             text = f"{value:.6g}" if isinstance(value, float) else str(value)
             lines.append(f"  {key:28s} {text}")
