@@ -8,7 +8,9 @@ see the same load from other processes):
 - a process that only starts Python and imports the toolbox's design loader (the cost no
   command can avoid).
 Prints the ratios to them and to the budgets; exits 1 when a median exceeds its budget. The
-machine is shared: run it at a quiet moment and look at the load it prints.
+machine is shared: run it at a quiet moment and look at the load it prints. The runs use the
+toolbox's modules as bytecode, as an installation has them (a ``PYTHONDONTWRITEBYTECODE`` in
+the environment is dropped for them: compiling some 60 modules from source costs 0.1 s a run).
 
     python benchmarks/bench_check.py [--designs designs] [--repeat 5]
 """
@@ -29,10 +31,13 @@ BUDGET_HELP_S = 0.3
 TOOLBOX = [sys.executable, "-m", "toolbox"]
 
 
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
 def wall(cmd: list[str]) -> tuple[float, int]:
     """Wall time [s] of one run of ``cmd`` and its exit status."""
     start = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=ENV)
     return time.perf_counter() - start, proc.returncode
 
 

@@ -7,7 +7,8 @@ and counters (the CLI's one ``note:`` line) see what a serial run would show the
 
 The workers are forked (``fn`` and the items are inherited, never pickled; only the results
 come back), so they start in milliseconds with everything this process imported. Where fork
-does not exist (Windows), or for one job or one item, the loop runs here.
+does not exist (Windows), inside a pool's worker, or for one job or one group, the loop runs
+here.
 """
 
 from __future__ import annotations
@@ -36,7 +37,10 @@ def available_cores() -> int:
 
 
 def can_fork() -> bool:
-    return "fork" in multiprocessing.get_all_start_methods()
+    """Whether workers can be forked here: the platform forks, and this process is not itself
+    a pool's (daemonic) worker, which may not have children."""
+    return "fork" in multiprocessing.get_all_start_methods() and \
+        not multiprocessing.current_process().daemon
 
 
 def ordered_map(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int,
