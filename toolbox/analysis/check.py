@@ -116,6 +116,7 @@ class RequirementResult:
     sense: str = "min"
     detail: str = ""
     unstable: bool = False  # a margin of an unstable closed loop: no value, the row fails
+    info: dict | None = None  # structured detail for the JSON (e.g. the worst limit excess)
 
     @property
     def message(self) -> str:
@@ -135,7 +136,8 @@ class RequirementResult:
                 "unit": self.unit, "sense": self.sense,
                 "value_infinite": (value is None and not math.isnan(self.value)
                                    and not self.unstable),
-                "unstable": bool(self.unstable), "detail": self.detail}
+                "unstable": bool(self.unstable), "detail": self.detail,
+                **({"info": self.info} if self.info else {})}
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,7 @@ class DesignCheck:
     path: str
     loops: dict[str, LoopAnalysis]
     requirements: list[RequirementResult] = field(default_factory=list)
+    warnings: tuple[str, ...] = ()  # what the run shows that no requirement asked about
 
     @property
     def passed(self) -> bool:
@@ -157,6 +160,7 @@ class DesignCheck:
             "name": self.name, "path": self.path, "passed": bool(self.passed),
             "loops": {name: la.to_json() for name, la in self.loops.items()},
             "requirements": [r.to_json() for r in self.requirements],
+            "warnings": list(self.warnings),
         }
 
 
@@ -391,12 +395,51 @@ def check_design(design: Design, result: SimulationResult | None = None) -> Desi
                                                      unstable=not ms.stable))
             results.extend(_pole_results(design, lr, bases))
         if req.scenario is not None:
-            results.extend(_scenario_results(design, result))
+            scenario, result = _scenario_results(design, result)
+            results.extend(scenario)
+    warnings = run_warnings(design, result)
     if getattr(design, "robust", None) is not None:  # [requirements.robust]: a sweep
         from toolbox.robust.gate import robust_results
 
         results.extend(robust_results(design))
-    return DesignCheck(design.name, str(design.path), loops, results)
+    return DesignCheck(design.name, str(design.path), loops, results, warnings)
+
+
+def run_warnings(design: Design, result: SimulationResult | None) -> tuple[str, ...]:
+    """One line when the design's run breaks a limit it declares by more than
+    ``WARN_EXCESS_PCT`` or its command chatter figure exceeds ``compare.CHATTER_LIMIT``, for
+    what no requirement of the design asks about; () otherwise. A design that declares
+    limits is run for it when ``result`` is None (one without limits or scenario
+    requirements is not simulated by ``check``)."""
+    from toolbox.analysis.limit_excess import WARN_EXCESS_PCT, declared_limits, worst_excess
+    from toolbox.compare import CHATTER_LIMIT, run_smoothness
+
+    scen = design.requirements.scenario if design.requirements is not None else None
+    ask_limits = scen is None or scen.limit_excess_max_pct is None
+    ask_chatter = scen is None or scen.chatter_max_per_s is None
+    limits = declared_limits(design) if ask_limits else ()
+    if result is None:
+        if not limits:
+            return ()
+        from toolbox.run import run_design
+
+        result = run_design(design)
+    parts = []
+    if limits:
+        worst = worst_excess(design, result)
+        if worst is not None and worst.pct > WARN_EXCESS_PCT:
+            parts.append(f"breaks a declared limit by more than {WARN_EXCESS_PCT:g} %: "
+                         f"{worst.describe()} (requirements.scenario.limit_excess_max_pct "
+                         "makes it a requirement)")
+    if ask_chatter:
+        chatter = run_smoothness(design, result)["chatter_per_s"]
+        if math.isfinite(chatter) and chatter > CHATTER_LIMIT:
+            parts.append(f"its commands chatter: {chatter:.3g} reversals/s > "
+                         f"{CHATTER_LIMIT:g} (docs/mpc.md; requirements.scenario."
+                         "chatter_max_per_s makes it a requirement)")
+    if not parts:
+        return ()
+    return (f"{design.path}: the {design.controller_label} run " + "; ".join(parts),)
 
 
 def pole_damping(poles: np.ndarray, dt: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -453,7 +496,8 @@ def _margin_value(ms: MarginSet | CommonMargins, key: str) -> float:
 
 
 def _scenario_results(design: Design, result: SimulationResult | None
-                      ) -> list[RequirementResult]:
+                      ) -> tuple[list[RequirementResult], SimulationResult]:
+    """The scenario requirements' rows, and the run they were judged on."""
     from toolbox.run import run_design
 
     req = design.requirements.scenario
@@ -507,7 +551,25 @@ def _scenario_results(design: Design, result: SimulationResult | None
             value, limit = smooth["converged_pct"], req.converged_min_pct
             out.append(RequirementResult("scenario.converged_min_pct", value, limit,
                                          ok_run and value >= limit, "%", "min", note))
-    return out
+    if req.limit_excess_max_pct is not None:
+        out.append(_limit_excess_result(design, result, req.limit_excess_max_pct, note))
+    return out, result
+
+
+def _limit_excess_result(design: Design, result: SimulationResult, limit: float, note: str
+                         ) -> RequirementResult:
+    """``scenario.limit_excess_max_pct``: the worst excess in % of its limit; the detail
+    and ``info`` name the limit, the signal and its unit (``analysis/limit_excess.py``)."""
+    from toolbox.analysis.limit_excess import worst_excess
+
+    worst = worst_excess(design, result)
+    if worst is None:  # a run without a step: nothing to judge
+        return RequirementResult("scenario.limit_excess_max_pct", math.nan, limit, False, "%",
+                                 "max", note or "the run has no step to judge")
+    detail = worst.describe() + (f"; {note}" if note else "")
+    passed = result.status.ok and math.isfinite(worst.pct) and worst.pct <= limit
+    return RequirementResult("scenario.limit_excess_max_pct", worst.pct, limit, passed,
+                             "%", "max", detail, info={"worst_limit": worst.to_json()})
 
 
 def speed_channels(design: Design) -> list[tuple[str, str]]:

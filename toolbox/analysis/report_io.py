@@ -56,7 +56,7 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
             value = "unstable" if getattr(r, "unstable", False) else value
             lines.append(f"  {r.name:{width}s} {value:>12s} {rel}{limit:>10s}  "
                          f"{r.unit:8s} {'yes' if r.passed else 'NO'}")
-            if not r.passed and r.detail:
+            if r.detail and (not r.passed or getattr(r, "info", None)):
                 lines.append(f"      {r.detail}")
     n_fail = sum(len(c.failures()) for c in results)
     n_all = sum(len(c.requirements) for c in results)
@@ -91,6 +91,8 @@ def junit_xml(results: list[DesignCheck]) -> str:
             if not r.passed:
                 fail = ET.SubElement(case, "failure", message=r.message, type="requirement")
                 fail.text = r.message
+            elif getattr(r, "info", None):  # e.g. which limit came nearest to breaking
+                ET.SubElement(case, "system-out").text = r.message
     ET.indent(suites)
     return ET.tostring(suites, encoding="unicode", xml_declaration=True) + "\n"
 

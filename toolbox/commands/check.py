@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         json_text,
         junit_xml,
     )
-    from toolbox.cli import warn_design
+    from toolbox.cli import say, warn_design
     from toolbox.design import load_design
     from toolbox.outputs import atomic_write_text, check_outputs
     from toolbox.run import check_run
@@ -50,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
     for design in designs:
         warn_design(args, design)
     results = [check_run(d) for d in designs]
+    for check in results:  # what a run shows that no requirement asked (issue 11)
+        for message in check.warnings:
+            say(args, "warning", message)
     if args.junit:
         atomic_write_text(args.junit, junit_xml(results))
     if args.json:

@@ -176,3 +176,20 @@ def require_like_for_like(design: Any) -> None:
 def limits_bind_both_controllers(design: Any) -> None:
     """A design with polar+PID and an MPC binds both alike (``require_like_for_like``)."""
     require_like_for_like(design)
+
+
+@cross_rule
+def limit_excess_needs_limits(design: Any) -> None:
+    """``requirements.scenario.limit_excess_max_pct`` needs a limit to judge: one declared
+    for the controller that runs (``analysis/limit_excess.py``)."""
+    from toolbox.analysis.limit_excess import declared_limits
+
+    req = design.requirements
+    if req is None or req.scenario is None or req.scenario.limit_excess_max_pct is None:
+        return
+    if not declared_limits(design):
+        where = ("control.mpc.limits" if design.controller == "mpc"
+                 else "[control.limits]")
+        raise DesignError(str(design.path), "requirements.scenario.limit_excess_max_pct",
+                          f"needs a limit to judge, and the {design.controller} controller "
+                          f"this design runs is bound by none (declare them in {where})")

@@ -29,6 +29,15 @@ Layout (every key optional; see docs/requirements.md):
     odometry_error_m = 0.02            # differential drive: |true - odometry| position at the end
     chatter_max_per_s = 1.0            # the run's command chatter figure (toolbox.compare) [1/s]
     converged_min_pct = 95.0           # MPC runs: samples whose iterations converged [%]
+    limit_excess_max_pct = 2.0         # the plant's worst excess over any limit the running
+                                       # controller is bound by ([control.limits]; the MPC's
+                                       # control.mpc.limits), in % of that limit, judged at
+                                       # every simulation step (analysis/limit_excess.py);
+                                       # refused where the design declares no limit
+
+Without ``limit_excess_max_pct`` (or ``chatter_max_per_s``), ``toolbox check`` still prints one
+warning line when the run breaks a declared limit by more than 2 % (or its chatter figure is
+above ``toolbox.compare.CHATTER_LIMIT``, 1 reversal per second).
 """
 
 from __future__ import annotations
@@ -79,6 +88,7 @@ class ScenarioRequirement:
     odometry_error_m: float | None = None
     chatter_max_per_s: float | None = None
     converged_min_pct: float | None = None
+    limit_excess_max_pct: float | None = None
 
 
 @dataclass(frozen=True)
@@ -164,6 +174,7 @@ def _scenario(t: Table, kind: str, scenario_kind: str | None) -> ScenarioRequire
         chatter_max_per_s=t.number("chatter_max_per_s", None, nonnegative=True),
         converged_min_pct=t.number("converged_min_pct", None, nonnegative=True,
                                    maximum=100.0),
+        limit_excess_max_pct=t.number("limit_excess_max_pct", None, nonnegative=True),
     )
     if req.settling_band_pct >= 100:
         raise t.error("settling_band_pct", "must be below 100", req.settling_band_pct)

@@ -50,7 +50,7 @@ STABILITY_LOOP = {"diffdrive": "wheels", "ackermann": "speed"}
 MARGIN_KEYS = ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "delay_margin_samples",
                "disk_margin", "modulus_margin")
 SCENARIO_KEYS = ("max_overshoot_pct", "settling_time_s", "steady_state_error",
-                 "final_position_error_m", "odometry_error_m")
+                 "final_position_error_m", "odometry_error_m", "limit_excess_max_pct")
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from toolbox.robust.scenario import BatchScenario, MpcScenario, scenario_spec
 POLE_KEYS = {"damping_min": "1", "natural_frequency_min_rad_s": "rad/s"}
 SCENARIO_UNITS = {"max_overshoot_pct": "%", "settling_time_s": "s",
                   "steady_state_error": "m/s", "final_position_error_m": "m",
-                  "odometry_error_m": "m"}
+                  "odometry_error_m": "m", "limit_excess_max_pct": "%"}
 CHUNK = 256  # samples per task, and robots per compiled batched step
 
 
@@ -88,8 +88,13 @@ class Evaluator:
             from toolbox.mpc import uses_mpc
 
             design = self.design
-            odometry = design.requirements.scenario.odometry_error_m is not None
+            scen = design.requirements.scenario
+            odometry = scen.odometry_error_m is not None
             spec = scenario_spec(design, odometry)
+            if scen.limit_excess_max_pct is not None:  # the limits its controller is bound by
+                from toolbox.analysis.limit_excess import declared_limits
+
+                spec = dataclasses.replace(spec, limits=declared_limits(design))
             if uses_mpc(design):
                 self._scenario = MpcScenario(self._with_symbolic_inertia(design), spec)
                 self._loop = self._scenario.loop

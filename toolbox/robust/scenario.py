@@ -40,6 +40,7 @@ class ScenarioSpec:
     target: tuple[float, float] | None
     odometry: bool
     band_pct: float
+    limits: tuple = ()  # DeclaredLimits judged for limit_excess_max_pct (limit_excess.py)
 
 
 def scenario_spec(design, odometry: bool) -> ScenarioSpec:
@@ -130,6 +131,11 @@ class BatchScenario:
         self.loop, self.spec, self.batch = loop, spec, batch
         self.n_steps = steps_for(duration, loop.dt)
         signals = tuple(dict.fromkeys(n for pair in spec.channels for n in pair))
+        if spec.limits:
+            from toolbox.analysis.limit_excess import signals_needed
+
+            signals = tuple(dict.fromkeys((*signals, *signals_needed(spec.limits,
+                                                                      loop.log_names))))
         self.signals = signals
         m = min(STEPS_PER_CALL, self.n_steps)
         first = BatchRunner(loop, signals, m, batch, compile)
@@ -180,6 +186,13 @@ class BatchScenario:
             series = np.concatenate(parts, axis=2)[:, :n, :]  # (signal, robot, step)
             out.update(step_metrics_batch(series, self.signals, self.spec.channels,
                                           self.loop.dt, self.spec.band_pct))
+        if self.spec.limits:
+            from toolbox.analysis.limit_excess import excess_pct
+
+            series = np.concatenate(parts, axis=2)[:, :n, :]
+            by_name = {s: series[i] for i, s in enumerate(self.signals)}
+            out["limit_excess_max_pct"] = excess_pct(self.spec.limits, by_name,
+                                                     self.loop.dt)[0]
         return out
 
 
@@ -241,6 +254,11 @@ class MpcScenario:
             if self.spec.odometry:
                 row["odometry_error_m"] = math.hypot(result.final("x") - result.final("x_odo"),
                                                      result.final("y") - result.final("y_odo"))
+            if self.spec.limits:
+                from toolbox.analysis.limit_excess import worst_excess
+
+                worst = worst_excess(self.design, result)
+                row["limit_excess_max_pct"] = math.nan if worst is None else worst.pct
             for key, value in row.items():
                 cols.setdefault(key, []).append(value)
         out = {k: np.array(v) for k, v in cols.items()}
