@@ -37,8 +37,9 @@ def robust_results(design) -> list[RequirementResult]:
     for r in sw.requirements:
         if r.min_yield is None:
             continue
-        detail = (f"{r.passed} of {r.samples} samples meet {r.name}; worst {r.worst:.6g} "
-                  f"{r.requirement.unit} at sample #{r.worst_index} (seed {sw.seed})")
+        worst = f"{r.worst:.6g} {r.requirement.unit}" if r.worst_valid else r.invalid_word
+        detail = (f"{r.passed} of {r.samples} samples meet {r.name}; worst {worst} "
+                  f"at sample #{r.worst_index} (seed {sw.seed})")
         out.append(RequirementResult(f"robust.{r.name}.yield", r.fraction, r.min_yield,
                                      r.fraction >= r.min_yield, "1", "min", detail))
     if sw.min_yield is not None:

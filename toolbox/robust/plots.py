@@ -13,8 +13,9 @@ if TYPE_CHECKING:
 
 
 def histogram_figure(sw, fig: Figure | None = None) -> Figure:
-    """Histograms of every requirement's metric over the samples; the limit as a red line,
-    the worst value found by the search as a dashed one; failing samples in red."""
+    """Histograms of every requirement's metric over the samples with a value (the title
+    counts those diverged, unstable or infinite); the limit as a red line, the worst value
+    found by the search as a dashed one; failing samples in red."""
     from toolbox.sim.plotting import new_figure
 
     reqs = sw.requirements
@@ -24,7 +25,7 @@ def histogram_figure(sw, fig: Figure | None = None) -> Figure:
     axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
     for ax, r in zip(axes, reqs, strict=False):
         vals = r.values.astype(float)
-        finite = np.isfinite(vals)
+        finite = np.isfinite(vals) & r.valid  # a diverged run's number is not a value
         lo_hi = vals[finite]
         if lo_hi.size:
             span = [float(lo_hi.min()), float(lo_hi.max())]
@@ -36,10 +37,11 @@ def histogram_figure(sw, fig: Figure | None = None) -> Figure:
             ax.hist(vals[finite & r.ok], bins=bins, color="tab:blue", label="meets")
             ax.hist(vals[finite & ~r.ok], bins=bins, color="tab:red", label="fails")
         ax.axvline(r.requirement.limit, color="red", lw=1.5, label="limit")
-        if r.worst_found is not None and math.isfinite(r.worst_found.value):
+        if r.worst_found is not None and r.worst_found.valid and \
+                math.isfinite(r.worst_found.value):
             ax.axvline(r.worst_found.value, color="k", ls="--", lw=1, label="worst found")
-        n_inf = int(np.sum(~finite))
-        extra = f", {n_inf} infinite" if n_inf else ""
+        extra = "".join(f", {n} {what}" for n, what in ((r.invalid_count, r.invalid_word),
+                                                        (r.infinite_count, "infinite")) if n)
         ax.set_title(f"{r.name}\nyield {r.fraction:.3f}{extra}", fontsize="small")
         ax.set_xlabel(r.requirement.unit)
         ax.set_ylabel("samples")

@@ -25,16 +25,25 @@ def robustness_content(design) -> RobustnessContent:
     what a reader needs: which requirements hold for how many robots, which robot fails
     first, and which parameter drives each metric."""
     from toolbox.robust.gate import design_sweep
+    from toolbox.robust.tables import FOOTNOTE_STAR, FOOTNOTE_WORDS, left_out
 
     sw = design_sweep(design, SEARCH_ITERATIONS)
     yields = []
+    words = False
     for r in sw.requirements:
         rel = ">=" if r.requirement.sense == "min" else "<="
         q = dict(r.quantiles)
-        found = r.worst_found.value if r.worst_found is not None else None
+        # a divergence is a word, not the inf that stands in for it; quantiles are over the
+        # finite values, the samples they leave out counted beside them
+        worst: Any = r.worst if r.worst_valid else r.invalid_word
+        found: Any = None
+        if r.worst_found is not None:
+            found = r.worst_found.value if r.worst_found.valid else r.invalid_word
+            words = words or not r.worst_found.valid
+        words = words or not r.worst_valid
         yields.append([r.name, f"{rel} {r.requirement.limit:g} {r.requirement.unit}",
-                       r.fraction, r.standard_error, r.worst, f"#{r.worst_index}", q["q05"],
-                       q["q50"], q["q95"], found,
+                       r.fraction, r.standard_error, worst, f"#{r.worst_index}", q["q05"],
+                       q["q50"], q["q95"], left_out(r) or "none", found,
                        "" if r.min_yield is None else f">= {r.min_yield:g}: "
                        + ("holds" if r.yield_ok else "FAILS")])
     worst = [[r.name, f"#{r.worst_index}", *(v for _, v in r.worst_params)]
@@ -46,13 +55,14 @@ def robustness_content(design) -> RobustnessContent:
                "requirement)")
     if sw.min_yield is not None:
         summary += f", required >= {sw.min_yield:g}: {'holds' if sw.overall_ok else 'FAILS'}"
-    summary += (". Worst found: a local search from the worst samples inside the uncertainty "
-                "box, a lower bound on the true worst case.")
+    summary += ". " + FOOTNOTE_STAR[2].upper() + FOOTNOTE_STAR[3:] + "."
+    if words:
+        summary += " " + FOOTNOTE_WORDS[0].upper() + FOOTNOTE_WORDS[1:] + "."
     n_sens = max((len(r.sensitivity) for r in sw.requirements), default=0)
     return RobustnessContent(
         summary,
         (("requirement", "limit", "yield", "+-", "worst", "sample", "q05", "q50", "q95",
-          "worst found", "min yield"), yields),
+          "non-finite (left out of the quantiles)", "worst found*", "min yield"), yields),
         (("requirement", "sample", *sw.keys), worst),
         (("requirement", *(f"#{i + 1}" for i in range(n_sens))), sens),
         sw.figures(),

@@ -4,8 +4,10 @@ Draws the samples (``sampling.py``), evaluates every requirement of every sample
 through an executor (``executors.py``), then per requirement: the yield (fraction of samples
 that meet it), the worst value and the sample that gave it, quantiles, the rank-correlation
 sensitivity of the metric to each parameter, and the worst value a local search finds from
-the worst samples (``worstcase.py``: a lower bound on the true worst case). The overall yield
-counts the samples that meet every requirement at once.
+the worst samples (``worstcase.py``: a lower bound on the true worst case). The quantiles are
+over the finite values of the samples whose value exists; samples that diverged (scenario
+metrics), whose closed loop is unstable (margins) or whose value is infinite are counted
+beside them. The overall yield counts the samples that meet every requirement at once.
 """
 
 from __future__ import annotations
@@ -52,6 +54,28 @@ class RequirementYield:
     @property
     def name(self) -> str:
         return self.requirement.name
+
+    @property
+    def invalid_word(self) -> str:
+        """What an invalid sample of this requirement is: a scenario run that ``diverged``,
+        a closed loop that is ``unstable`` (its margins do not exist)."""
+        return "diverged" if self.name.startswith("scenario.") else "unstable"
+
+    @property
+    def finite_count(self) -> int:
+        """Samples whose value enters the quantiles: valid and finite."""
+        return int(np.sum(self.valid & np.isfinite(self.values.astype(float))))
+
+    @property
+    def invalid_count(self) -> int:
+        """Samples that diverged (scenario) or whose closed loop is unstable (margins)."""
+        return int(np.sum(~self.valid))
+
+    @property
+    def infinite_count(self) -> int:
+        """Valid samples with a non-finite value (an infinite margin, a run that never
+        settles)."""
+        return int(np.sum(self.valid & ~np.isfinite(self.values.astype(float))))
 
     @property
     def fraction(self) -> float:
@@ -183,8 +207,11 @@ def sweep_design(design, samples: int | None = None, seed: int | None = None, *,
         all_ok &= ok
         bad = badness(vals, valid, r.sense)
         w = int(np.argmax(bad))
-        q = np.quantile(np.where(np.isnan(vals), np.inf, vals), [p for _, p in QUANTILES],
-                        method="inverted_cdf")
+        # over the finite values of valid samples: a diverged run or an unstable loop has no
+        # value to rank (its count is reported beside the quantiles)
+        finite = vals[valid & np.isfinite(vals.astype(float))]
+        q = (np.quantile(finite, [p for _, p in QUANTILES], method="inverted_cdf")
+             if finite.size else np.full(len(QUANTILES), math.nan))
         rho = rank_correlations(values, vals.astype(float))
         s1 = first_order_indices(values, vals.astype(float))
         yields.append(RequirementYield(

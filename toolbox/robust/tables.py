@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from toolbox.analysis.check import format_pair
+from toolbox.robust.sweep import SEARCH_STARTS
 
 
 def _fmt(x: float, digits: int = 4) -> str:
@@ -21,43 +22,93 @@ def _json_number(x: float) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
 
 
+FOOTNOTE_STAR = ("* worst found: the worst value a local (compass) search reached from the "
+                 f"{SEARCH_STARTS} worst samples, inside the uncertainty box (uniform: "
+                 "[low, high]; normal: mean +- 3 std); the design really reaches it, so it "
+                 "is a lower bound on the true worst case (for a minimum margin: an upper "
+                 "bound on the smallest), not a guarantee")
+FOOTNOTE_WORDS = ("diverged: the sample's run stopped (a state beyond the divergence limit or "
+                  "not finite), so its metric has no value; unstable: its closed loop is "
+                  "unstable, so it has no margins; both fail the requirement")
+
+
+def worst_text(value: float, valid: bool, word: str) -> str:
+    """A worst value as the table prints it: ``diverged`` / ``unstable`` (``word``) for an
+    invalid sample, never the ``inf`` that stands in for it."""
+    return _fmt(value) if valid else word
+
+
+def worst_reason(value: float, valid: bool, word: str) -> str | None:
+    """Why a worst value is null in JSON: ``word`` (diverged / unstable), ``infinite``,
+    ``no value``; None when it is a number."""
+    if not valid:
+        return word
+    if value is None or math.isnan(value):
+        return "no value"
+    return None if math.isfinite(value) else ("infinite" if value > 0 else "-infinite")
+
+
+def left_out(r) -> str:
+    """The samples the quantiles leave out, e.g. ``12 of 500 left out: 10 diverged, 2
+    infinite`` ('' when none)."""
+    parts = []
+    if r.invalid_count:
+        parts.append(f"{r.invalid_count} {r.invalid_word}")
+    if r.infinite_count:
+        parts.append(f"{r.infinite_count} infinite")
+    if not parts:
+        return ""
+    n_out = r.invalid_count + r.infinite_count
+    return (f"quantiles over the {r.finite_count} finite values; {n_out} of {r.samples} "
+            f"left out: {', '.join(parts)}")
+
+
 def sweep_table(sw) -> str:
     """Per requirement: limit, yield (+- its binomial standard error), worst value and the
-    sample that gave it, quantiles, worst found by the search, the leading sensitivities;
-    then the overall yield and the verdict on ``[requirements.robust]``."""
+    sample that gave it, quantiles over the finite values and how many samples they leave
+    out, worst found by the search, the leading sensitivities; then the overall yield and
+    the verdict on ``[requirements.robust]``."""
     lines = [f"{sw.name} ({sw.path}): {sw.samples} samples, seed {sw.seed}, "
              f"uncertain: {', '.join(sw.keys)}"]
     width = max([28] + [len(r.name) for r in sw.requirements])
     head = (f"  {'requirement':{width}s} {'limit':>12s} {'yield':>7s} {'+-':>6s} "
             f"{'worst':>10s} {'sample':>7s} {'q05':>9s} {'q50':>9s} {'q95':>9s} "
-            f"{'worst found':>11s}")
+            f"{'non-finite':>10s} {'worst found*':>12s}")
     lines.append(head)
+    words = False
     for r in sw.requirements:
         rel = ">=" if r.requirement.sense == "min" else "<="
         q = dict(r.quantiles)
         worst, limit = format_pair(r.worst, r.requirement.limit)
-        found = _fmt(r.worst_found.value) if r.worst_found is not None else "-"
-        if r.worst_found is not None and not r.worst_found.valid:
-            found += "*"
-        mark = "" if r.worst_valid else "*"
+        if not r.worst_valid:
+            worst, words = r.invalid_word, True
+        found = "-"
+        if r.worst_found is not None:
+            found = worst_text(r.worst_found.value, r.worst_found.valid, r.invalid_word)
+            words = words or not r.worst_found.valid
+        n_out = r.invalid_count + r.infinite_count
         lines.append(f"  {r.name:{width}s} {rel}{limit:>10s} {r.fraction:7.4f} "
-                     f"{r.standard_error:6.4f} {worst + mark:>10s} {'#' + str(r.worst_index):>7s} "
+                     f"{r.standard_error:6.4f} {worst:>10s} {'#' + str(r.worst_index):>7s} "
                      f"{_fmt(q['q05']):>9s} {_fmt(q['q50']):>9s} {_fmt(q['q95']):>9s} "
-                     f"{found:>11s}")
+                     f"{n_out:>10d} {found:>12s}")
         top = ", ".join(f"{k} S1 {s1:.2f} rho {rho:+.2f}" for k, s1, rho in r.sensitivity[:3])
         total = sum(s1 for _, s1, _ in r.sensitivity)
         lines.append(f"  {'':{width}s}   unit {r.requirement.unit}; sensitivity: {top}")
-        if 0 < total < 0.5 and np.ptp(r.values[np.isfinite(r.values)]) > 0:
+        if n_out:
+            lines.append(f"  {'':{width}s}   {left_out(r)}")
+        finite = r.values[r.valid & np.isfinite(r.values.astype(float))]
+        if 0 < total < 0.5 and finite.size and np.ptp(finite) > 0:
             lines.append(f"  {'':{width}s}   (first-order indices sum to {total:.2f}: most of "
                          "the spread comes from parameters acting together)")
         if r.min_yield is not None:
             verdict = "holds" if r.yield_ok else "FAILS"
             lines.append(f"  {'':{width}s}   yield required >= {r.min_yield:g}: {verdict}")
-    if any(not r.worst_valid or (r.worst_found is not None and not r.worst_found.valid)
-           for r in sw.requirements):
-        lines.append("  * the closed loop is unstable or the run diverged there")
-    lines.append("  worst found: a local search from the worst samples inside the uncertainty "
-                 "box; a lower bound on the true worst case, not a guarantee")
+    lines.append("  non-finite: samples left out of the quantiles (diverged, unstable or "
+                 "infinite)")
+    if words:
+        lines.append("  " + FOOTNOTE_WORDS)
+    if any(r.worst_found is not None for r in sw.requirements):
+        lines.append("  " + FOOTNOTE_STAR)
     text = (f"overall yield {sw.overall_yield:.4f} ({sw.all_passed} of {sw.samples} samples "
             "meet every requirement)")
     if sw.min_yield is not None:
@@ -75,17 +126,26 @@ def sweep_json(sw) -> dict:
         item = {
             "name": r.name, "limit": r.requirement.limit, "sense": r.requirement.sense,
             "unit": r.requirement.unit, "yield": r.fraction, "passed_samples": r.passed,
-            "worst": _json_number(r.worst), "worst_infinite": math.isinf(r.worst),
+            "worst": _json_number(r.worst) if r.worst_valid else None,
+            "worst_reason": worst_reason(r.worst, r.worst_valid, r.invalid_word),
+            "worst_infinite": bool(r.worst_valid and math.isinf(r.worst)),
             "worst_valid": r.worst_valid, "worst_sample_index": r.worst_index,
             "worst_sample": {k: v for k, v in r.worst_params},
             "quantiles": {k: _json_number(v) for k, v in r.quantiles},
-            "sensitivity": [{"parameter": k, "first_order_index": s1, "rank_correlation": rho}
+            "quantiles_over": r.finite_count,
+            "quantiles_reason": None if r.finite_count else "no finite values",
+            "non_finite": {"count": r.invalid_count + r.infinite_count,
+                           r.invalid_word: r.invalid_count, "infinite": r.infinite_count},
+            "sensitivity": [{"parameter": k, "first_order_index": _json_number(s1),
+                             "rank_correlation": _json_number(rho)}
                             for k, s1, rho in r.sensitivity],
             "min_yield": r.min_yield, "yield_ok": r.yield_ok,
         }
         if r.worst_found is not None:
-            item["worst_found"] = _json_number(r.worst_found.value)
-            item["worst_found_valid"] = r.worst_found.valid
+            wf = r.worst_found
+            item["worst_found"] = _json_number(wf.value) if wf.valid else None
+            item["worst_found_reason"] = worst_reason(wf.value, wf.valid, r.invalid_word)
+            item["worst_found_valid"] = wf.valid
             item["worst_found_sample"] = dict(zip(sw.keys, (float(x) for x in
                                                             r.worst_found.params), strict=True))
             item["search_evaluations"] = r.worst_found.evaluations
