@@ -108,6 +108,20 @@ def test_unstable_design_fails_with_its_poles(tmp_path, capsys):
     doc = json.loads(js.read_text())["designs"][0]
     poles = doc["loops"]["wheel_left"]["implemented"]["unstable_poles"]
     assert poles and all(math.hypot(*p) >= 1 for p in poles)
+    # no margin of the unstable loop anywhere: the loop lines, the common margins, the JSON
+    shown = ", ".join(f"{complex(*p):.6g}" for p in poles)
+    assert f"loop wheel_left  implemented UNSTABLE, poles {shown}" in out
+    assert "loop wheels      implemented common (both wheels together): UNSTABLE, no margins" \
+        in out
+    common = doc["loops"]["wheels"]["common"]["implemented"]
+    assert common["infinite"] == [] and all(v is None for k, v in common.items()
+                                            if k != "infinite")
+    wheels = doc["loops"]["wheels"]
+    assert all(v is None for k, v in wheels["implemented"].items()
+               if k.endswith(("_db", "_deg", "_s", "_samples", "_margin"))
+               and not k.endswith("_rad_s"))  # a crossover frequency is not a margin
+    assert wheels["loop_at_a_time_disk_margin"]["implemented"] is None
+    assert wheels["loop_at_a_time_disk_margin"]["continuous"] == 2.0  # stable: its value
 
 
 @pytest.mark.parametrize(("append", "message"), [

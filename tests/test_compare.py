@@ -180,3 +180,15 @@ def test_cli_rejects_a_design_without_mpc(capsys):
     assert main(["compare", str(ROOT / "designs" / "seed" / "ackermann_polar.toml")]) == 2
     err = capsys.readouterr().err
     assert "control.mpc is required" in err and err.count("\n") == 1
+
+
+def test_local_margins_of_an_unstable_loop_read_unstable():
+    """An unstable local loop has no margins: its line says unstable, with no GM/PM in place."""
+    from toolbox.compare import local_lines
+
+    stable = {"gain_margin_db": 12.0, "phase_margin_deg": 60.0, "delay_margin_s": 0.01,
+              "disk_margin": 0.9, "stable": True}
+    unstable = {k: None for k in stable} | {"stable": False}
+    lines = local_lines({"margins": {"mpc": {"v": stable, "omega": unstable}}})
+    assert lines[0] == "  local margins mpc at v: GM 12 dB, PM 60 deg, DM 0.01 s, disk 0.9"
+    assert lines[1] == "  local margins mpc at omega: unstable (closed loop unstable)"

@@ -222,12 +222,14 @@ def local_lines(local: dict) -> list[str]:
             if set(ms) == {"disk_margin"}:
                 out.append(f"  local margins {who}, {ch}: {_fmt(_nan(ms['disk_margin']))}")
                 continue
+            if not ms.get("stable", True):  # no margins: none printed in their place
+                out.append(f"  local margins {who} at {ch}: unstable (closed loop unstable)")
+                continue
             parts = [f"GM {_fmt(_nan(ms.get('gain_margin_db')))} dB",
                      f"PM {_fmt(_nan(ms.get('phase_margin_deg')))} deg",
                      f"DM {_fmt(_nan(ms.get('delay_margin_s')))} s",
                      f"disk {_fmt(_nan(ms.get('disk_margin')))}"]
-            stable = "" if ms.get("stable", True) else " (closed loop unstable)"
-            out.append(f"  local margins {who} at {ch}: {', '.join(parts)}{stable}")
+            out.append(f"  local margins {who} at {ch}: {', '.join(parts)}")
     lat = local.get("latency")
     if lat:
         out.append("  latency budget (MPC): solve median "

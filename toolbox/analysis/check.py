@@ -94,9 +94,11 @@ class LoopAnalysis:
             "selfcheck_failures": self.selfcheck_failures(),
         }
         if self.loop_at_a_time_disk_margin is not None:
-            out["loop_at_a_time_disk_margin"] = {
-                "continuous": _finite_or_none(self.loop_at_a_time_disk_margin[0]),
-                "implemented": _finite_or_none(self.loop_at_a_time_disk_margin[1]),
+            out["loop_at_a_time_disk_margin"] = {  # None for an unstable closed loop
+                "continuous": _finite_or_none(self.loop_at_a_time_disk_margin[0])
+                if self.continuous.stable else None,
+                "implemented": _finite_or_none(self.loop_at_a_time_disk_margin[1])
+                if self.implemented.stable else None,
             }
         if self.common is not None:  # an unstable closed loop has no margins: None
             out["common"] = {}

@@ -69,7 +69,8 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
 def margin_summary(m) -> str:
     """One line of margins: GM, PM, delay, modulus, disk (infinite as inf)."""
     if not m.stable:
-        return "UNSTABLE, poles " + ", ".join(f"{p:.4g}" for p in m.unstable_poles)
+        # six digits: a pole at -1.00009 must not read "-1+0j", on the boundary
+        return "UNSTABLE, poles " + ", ".join(f"{p:.6g}" for p in m.unstable_poles)
     gm = "inf" if math.isinf(m.gain_margin) else \
         f"{m.gain_margin_db:.3g} dB @ {m.phase_crossover_rad_s:.4g} rad/s"
     pm = "none" if math.isinf(m.phase_margin_deg) else \
