@@ -114,3 +114,14 @@ def test_check_jobs_must_be_positive(capsys):
     assert main(["check", str(ROOT / "designs" / "seed"), "--jobs", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--jobs must be at least 1, got 0" in err[0]
+
+
+def _dies(x: int) -> int:
+    if x == 3:
+        os._exit(9)  # as a segfault or the OOM killer would end it
+    return x
+
+
+def test_a_worker_that_dies_is_an_error_not_a_hang():
+    with pytest.raises(RuntimeError, match="a worker process died"):
+        ordered_map(_dies, list(range(6)), 2)

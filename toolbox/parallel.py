@@ -61,25 +61,33 @@ def ordered_map(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int,
         weights = [cost(x) for x in items]
         batches.sort(key=lambda b: -sum(weights[i] for i in b))
     global _JOB
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
     outcomes: list[tuple[bool, Any, list] | None] = [None] * len(items)
     _JOB = (fn, items)
-    ctx = multiprocessing.get_context("fork")
     try:
         with warnings.catch_warnings():
             # Python >= 3.12 warns about forking a process with threads (the BLAS's idle
             # pool here; OpenBLAS quiesces it around fork): the workers only compute
             warnings.filterwarnings("ignore", message=r".*fork\(\)", category=DeprecationWarning)
-            pool = ctx.Pool(jobs, initializer=_worker_init)
-        try:
-            for done in pool.imap_unordered(_run_batch, batches, chunksize=1):
-                for i, outcome in done:
-                    outcomes[i] = outcome
-            pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
+            pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"),
+                                       initializer=_worker_init)
+            try:
+                # submitted in cost order: the workers take them in that order
+                futures = [pool.submit(_run_batch, batch) for batch in batches]
+                for fut in as_completed(futures):
+                    for i, outcome in fut.result():
+                        outcomes[i] = outcome
+            except BrokenProcessPool as exc:  # a worker killed (a signal, out of memory)
+                raise RuntimeError(f"a worker process died ({exc}); --jobs 1 runs the items in "
+                                   "this process, where it shows") from None
+            except BaseException:  # an interrupt: stop the workers now, not after their item
+                for process in list(getattr(pool, "_processes", {}).values()):
+                    process.terminate()
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
         _JOB = None
     out = []
