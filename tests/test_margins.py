@@ -373,3 +373,21 @@ def test_a_pencil_that_does_not_converge_is_said_and_the_grid_search_stands(seed
     sc = self_check(ss, m)
     item = next(i for i in sc.items if i.name == "crossovers (poles)")
     assert item.ok and "not compared" in item.detail
+
+
+def test_a_realisation_is_factored_once_and_answers_as_a_fresh_one(seed_designs):
+    """FrequencyResponse is memoised on the realisation object: the same object back, and the
+    same numbers as an equal realisation built anew (the oracle: that one's own factoring)."""
+    import dataclasses
+
+    from toolbox.analysis.freqresp import FrequencyResponse
+    from toolbox.analysis.loops import design_loops
+
+    ss = design_loops(seed_designs["diffdrive_wheel_speed"])["wheel_left"].implemented_ss
+    first = FrequencyResponse(ss)
+    assert FrequencyResponse(ss) is first
+    twin = dataclasses.replace(ss, a=ss.a.copy())  # equal numbers, another object
+    other = FrequencyResponse(twin)
+    assert other is not first
+    omega = np.geomspace(1e-2, 0.9 * np.pi / ss.dt, 50)
+    assert np.array_equal(first.matrix(omega), other.matrix(omega))

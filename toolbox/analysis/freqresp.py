@@ -14,6 +14,7 @@ import numpy as np
 from toolbox.analysis.loops import StateSpaceData
 
 MODAL_CONDITION = 1e6  # eigenvector condition number below which the modal form is used
+_FACTORED: dict[int, FrequencyResponse] = {}  # by id of the realisation, which each one holds
 
 
 class FrequencyResponse:
@@ -26,7 +27,18 @@ class FrequencyResponse:
     error stays below ~1e-10 relative), batched solves of (v I - M) x = b otherwise.
     """
 
+    def __new__(cls, ss: StateSpaceData) -> FrequencyResponse:
+        # one factoring per realisation: margins, crossings and self-checks each ask for the
+        # same loop's (two requests in three repeat one; the object holds ``ss``, so its id
+        # is its own)
+        hit = _FACTORED.get(id(ss))
+        if hit is not None and hit.ss is ss:
+            return hit
+        return super().__new__(cls)
+
     def __init__(self, ss: StateSpaceData) -> None:
+        if _FACTORED.get(id(ss)) is self:  # factored already (``__new__``): nothing changes
+            return
         self.ss = ss
         self.n = ss.a.shape[0]
         self.shift = 1.0 if ss.is_discrete else 0.0
@@ -41,6 +53,9 @@ class FrequencyResponse:
                 self.lam = lam
                 self.left = ss.c @ vec
                 self.right = np.linalg.solve(vec, ss.b.astype(complex))
+        if len(_FACTORED) >= 256:
+            _FACTORED.pop(next(iter(_FACTORED)))
+        _FACTORED[id(ss)] = self  # only once factored: a failure is raised again next time
 
     def at_offsets(self, v: np.ndarray, exact: bool = False) -> np.ndarray:
         """L at p = shift + v (v = s, or v = z - 1 for discrete loops), shape (k, p, m).
