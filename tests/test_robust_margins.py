@@ -56,13 +56,15 @@ def _agree(batched: float, ref: float, what: str) -> None:
         assert batched == pytest.approx(ref, rel=RTOL, abs=1e-12), what
 
 
-@pytest.mark.parametrize(("integrator", "encoder", "scale", "gains"), [
-    ("seed", "seed", 1.0, PIDGains(1.0, 5.0, 0.0)),
-    ("rk4", "counter", 30.0, PIDGains(20.0, 100.0, 0.05)),
-    ("rk4", "seed", 0.05, PIDGains(0.05, 0.2, 0.0)),
+@pytest.mark.parametrize(("integrator", "encoder", "scale", "gains", "delay"), [
+    ("seed", "seed", 1.0, PIDGains(1.0, 5.0, 0.0), "none"),
+    ("rk4", "counter", 30.0, PIDGains(20.0, 100.0, 0.05), "none"),
+    ("rk4", "seed", 0.05, PIDGains(0.05, 0.2, 0.0), "none"),
+    ("rk4", "counter", 30.0, PIDGains(20.0, 100.0, 0.05), "period"),
+    ("seed", "seed", 1.0, PIDGains(1.0, 5.0, 0.0), "period"),
 ])
 def test_diffdrive_batched_margins_equal_the_one_loop_analysis(integrator, encoder, scale,
-                                                               gains):
+                                                               gains, delay):
     rng = np.random.default_rng(11)
     dt = 0.005
     nominal = _diff_robot(rng, scale)
@@ -71,7 +73,7 @@ def test_diffdrive_batched_margins_equal_the_one_loop_analysis(integrator, encod
              "traction_radius_right", "torque_arm", "encoder_radius_left",
              "encoder_radius_right", "encoder_wheelbase", "com_offset_x", "com_offset_y")
     stacks = diffdrive_loop_stacks(_columns(trues, names), nominal, gains, dt, integrator, 4,
-                                   encoder)
+                                   encoder, 1 if delay == "period" else 0)
     results = {name: [siso_margins(s) for s in pair] for name, pair in stacks.items()
                if name != "wheels"}
     mimo = [mimo_disk_margins(s) for s in stacks["wheels"]]
@@ -79,7 +81,8 @@ def test_diffdrive_batched_margins_equal_the_one_loop_analysis(integrator, encod
         design = Design(path=None, name="t", description="", mode="accurate",
                         robot=Robot(nominal, true),
                         simulation=SimulationSettings(dt, 1.0, integrator, 4, (0, 0, 0)),
-                        encoder=encoder, reference=WheelSpeedReference(1, 1), wheel_pid=gains)
+                        encoder=encoder, reference=WheelSpeedReference(1, 1), wheel_pid=gains,
+                        compute_delay=delay)
         loops = design_loops(design)
         for name, pair in results.items():
             for basis, ss in enumerate((loops[name].continuous_ss, loops[name].implemented_ss)):
@@ -95,21 +98,24 @@ def test_diffdrive_batched_margins_equal_the_one_loop_analysis(integrator, encod
             _agree(mimo[basis][i], alpha, f"wheels {basis} multivariable disk margin")
 
 
-@pytest.mark.parametrize("integrator", ["seed", "rk4"])
-def test_ackermann_batched_margins_equal_the_one_loop_analysis(integrator):
+@pytest.mark.parametrize(("integrator", "delay"), [("seed", "none"), ("rk4", "none"),
+                                                  ("rk4", "period")])
+def test_ackermann_batched_margins_equal_the_one_loop_analysis(integrator, delay):
     rng = np.random.default_rng(4)
     trues = [AckermannParams(rng.uniform(1, 500), rng.uniform(0.01, 20), rng.uniform(0.01, 0.5),
                              rng.uniform(0.1, 3)) for _ in range(16)]
     gains = PIDGains(3.0, 4.0, 0.01)
     dt = 0.002
     stacks = ackermann_loop_stacks(_columns(trues, ("mass", "lin_friction", "traction_radius",
-                                                    "wheelbase")), gains, dt, integrator, 3)
+                                                    "wheelbase")), gains, dt, integrator, 3,
+                                   1 if delay == "period" else 0)
     res = [siso_margins(s) for s in stacks["speed"]]
     for i, true in enumerate(trues):
         design = Design(path=None, name="t", description="", mode="accurate",
                         robot=Robot(true, true),
                         simulation=SimulationSettings(dt, 1.0, integrator, 3, (0, 0, 0)),
-                        encoder="counter", reference=CarSpeedReference(1, 0), speed_pid=gains)
+                        encoder="counter", reference=CarSpeedReference(1, 0), speed_pid=gains,
+                        compute_delay=delay)
         loop = design_loops(design)["speed"]
         for basis, ss in enumerate((loop.continuous_ss, loop.implemented_ss)):
             ms = margins(ss)

@@ -61,8 +61,19 @@ def test_shipped_section_loads():
     ("encoder_ticks = { low = 1024, high = 4096 }", "encoder_ticks = { low = 1024.5, high = 4096 }",
      r"whole number"),
     ("samples = 500", "samples = 0", r"uncertainty\.samples must be >= 1"),
-    ("[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_samples = { low = 0, high = 2 }"
-     "\n[uncertainty.robot]", r"uncertainty\.loop\.compute_delay_samples is not a loop"),
+    ("[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_sample = { low = 0, high = 2 }"
+     "\n[uncertainty.robot]", r"uncertainty\.loop\.compute_delay_sample is not a loop "
+     r"parameter \(did you mean 'compute_delay_samples'\?\)"),
+    ("[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_samples = { low = 0, high = 1.5 }"
+     "\n[uncertainty.robot]", r"uncertainty\.loop\.compute_delay_samples\.low loop\."
+     r"compute_delay_samples is a whole number"),
+    ("[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_samples = { low = -1, high = 1 }"
+     "\n[uncertainty.robot]", r"compute_delay_samples values that must be >= 0"),
+    ("[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_samples = { low = 0, high = 101 }"
+     "\n[uncertainty.robot]", r"compute_delay_samples must stay within 0\.\.100"),
+    ("[uncertainty.robot]", "[uncertainty.loop]\nsteering_time_constant = { low = 0, high = 0.1 }"
+     "\n[uncertainty.robot]", r"uncertainty\.loop\.steering_time_constant needs a steering "
+     r"actuator in the plant \(the differential drive has no steering\)"),
     ('"scenario.odometry_error_m" = 0.99', '"scenario.odometry_eror_m" = 0.99',
      r'requirements\.robust\.requirements\."scenario\.odometry_eror_m" is not a requirement of '
      r"this design; its requirements: wheels\.implemented\.stable"),
@@ -72,6 +83,36 @@ def test_bad_entries_are_one_line_errors(tmp_path, old, new, message):
     with pytest.raises(DesignError, match=message) as info:
         load_design(_with(tmp_path, old, new))
     assert "\n" not in str(info.value) and str(tmp_path / "d.toml") in str(info.value)
+
+
+ACK = ROOT / "designs" / "robust" / "ackermann_point_robust.toml"
+
+
+def test_a_steering_lag_needs_the_cars_actuator(tmp_path):
+    path = _with(tmp_path, "[uncertainty.robot]", "[uncertainty.loop]\nsteering_time_constant"
+                 " = { low = 0.0, high = 0.05 }\n[uncertainty.robot]", ACK)
+    with pytest.raises(DesignError, match=r"uncertainty\.loop\.steering_time_constant needs a "
+                       r"steering actuator in the plant \(this car's plant has no steering "
+                       r"actuator: give robot\.steering_rate_limit_deg_s") as info:
+        load_design(path)
+    assert "\n" not in str(info.value)
+    text = path.read_text().replace("steering_limit_deg = 45.0", "steering_limit_deg = 45.0\n"
+                                    "steering_rate_limit_deg_s = 180.0")
+    path.write_text(text)
+    u = load_design(path).uncertainty
+    i = u.keys.index("steering_time_constant")
+    assert u.parameters[i].distribution.box == (0.0, 0.05) and u.parameters[i].nominal == 0.0
+
+
+def test_loop_entries_load_with_their_nominals(tmp_path):
+    path = _with(tmp_path, "[uncertainty.robot]", "[uncertainty.loop]\ncompute_delay_samples"
+                 " = { low = 0, high = 2 }\n[uncertainty.robot]")
+    u = load_design(path).uncertainty
+    p = u.parameters[u.keys.index("compute_delay_samples")]
+    assert p.distribution.integer and p.distribution.box == (0, 2) and p.nominal == 0.0
+    assert u.max_delay == 2
+    values = draw(u, 3, 0, 3000)[:, u.delay_index]
+    assert set(values.tolist()) == {0.0, 1.0, 2.0}
 
 
 def test_robust_requirements_need_an_uncertainty_section(tmp_path):

@@ -13,6 +13,11 @@ here from the same parameters (tests check both against ``transfer.py``) so that
 never imports python-control.
 Implemented: the exact discrete map of one simulator step (``implemented.py``) and the PID's own
 difference equations (``controllers/pid.py``): C(z) = kp + ki dt z/(z-1) + kd (z-1)/(dt z).
+With ``control.compute_delay = "period"`` the implemented loop has the simulator's one-period
+buffer between the PID and the plant (``implemented.delayed``: the torque computed at step k acts
+during step k + 1), so its margins, poles, predicted steps and the tuning on the implemented
+basis all see it; the continuous loop stays the idealised PID without the delay (a z^-1 has no
+finite-order continuous realisation; its effect is exactly dt off the delay margin).
 Saturation and encoder quantisation are not linear and are left out of both.
 
 Every loop is kept as a state-space realisation (A, B, C, D) built without cancellation, so the
@@ -30,6 +35,7 @@ import numpy as np
 from toolbox.analysis.implemented import (
     DiscretePlant,
     ackermann_speed_discrete,
+    delayed,
     diffdrive_speed_matrices,
     diffdrive_wheel_plant,
 )
@@ -239,15 +245,17 @@ def _series_continuous(ap: np.ndarray, bp: np.ndarray, cp: np.ndarray,
 
 # ---- loops of a design -------------------------------------------------------------------
 def design_loops(design: Design, gains: PIDGains | None = None) -> dict[str, Loop]:
-    """Every loop of ``design`` by name (see LOOP_NAMES); ``gains`` replaces its PID gains."""
+    """Every loop of ``design`` by name (see LOOP_NAMES); ``gains`` replaces its PID gains.
+    The implemented loops include the design's compute delay (``Design.delay_steps``)."""
     sim = design.simulation
+    delay = design.delay_steps
     if design.kind == "ackermann":
         g = gains or design.speed_pid
         return {"speed": ackermann_loop(design.robot.true, g, sim.dt, sim.integrator,
-                                        sim.substeps)}
+                                        sim.substeps, delay)}
     g = gains or design.wheel_pid
     return diffdrive_loops(design.robot.true, design.robot.nominal, g, sim.dt, sim.integrator,
-                           sim.substeps, design.encoder)
+                           sim.substeps, design.encoder, delay)
 
 
 def loop_of(design: Design, name: str, gains: PIDGains | None = None) -> Loop:
@@ -259,25 +267,28 @@ def loop_of(design: Design, name: str, gains: PIDGains | None = None) -> Loop:
     return design_loops(design, gains)[name]
 
 
-def ackermann_loop(true, g: PIDGains, dt: float, integrator: str, substeps: int) -> Loop:
+def ackermann_loop(true, g: PIDGains, dt: float, integrator: str, substeps: int,
+                   delay_steps: int = 0) -> Loop:
     """The Ackermann speed loop tau -> v: P(s) = (1/r) / (M s + b), as ``transfer.py`` has it
     (a test checks the two agree; built here from the parameters so that ``check`` does not
-    import python-control)."""
+    import python-control); ``delay_steps`` control periods of compute delay (implemented)."""
     a = np.array([[-true.lin_friction / true.mass]])
     b = np.array([[1 / (true.mass * true.traction_radius)]])
     cont = _series_continuous(a, b, np.eye(1), g)
-    disc = _series_discrete(ackermann_speed_discrete(true, dt, integrator, substeps), g)
+    disc = _series_discrete(delayed(ackermann_speed_discrete(true, dt, integrator, substeps),
+                                    delay_steps), g)
     return Loop("speed", "Ackermann speed loop: drive torque -> v", cont, disc, g, dt, "m/s")
 
 
 def diffdrive_loops(true, nominal, g: PIDGains, dt: float, integrator: str, substeps: int,
-                    encoder: str) -> dict[str, Loop]:
-    """The 2x2 wheel loop and its single-loop views (wheel and body coordinates)."""
+                    encoder: str, delay_steps: int = 0) -> dict[str, Loop]:
+    """The 2x2 wheel loop and its single-loop views (wheel and body coordinates);
+    ``delay_steps`` control periods of compute delay on both wheels (implemented)."""
     a, b, cphi = diffdrive_speed_matrices(true)
     scale = np.diag([nominal.encoder_radius_left, nominal.encoder_radius_right])
     cont = _series_continuous(a, b, scale @ cphi, g)
-    disc = _series_discrete(diffdrive_wheel_plant(true, nominal, dt, integrator, substeps,
-                                                  encoder), g)
+    disc = _series_discrete(delayed(diffdrive_wheel_plant(true, nominal, dt, integrator,
+                                                          substeps, encoder), delay_steps), g)
     half = nominal.encoder_wheelbase / 2
     to_body = np.array([[0.5, 0.5], [-0.5 / half, 0.5 / half]])
     cont_b, disc_b = cont.transform(to_body), disc.transform(to_body)

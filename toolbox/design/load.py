@@ -172,7 +172,12 @@ def parse_design(doc: dict, where: str, path: Path, text: str = "") -> Design:
     requirements = (parse_requirements(req_t, kind, scenario_kind(reference))
                     if req_t is not None else None)
     unc_t = top.table("uncertainty")
-    uncertainty = parse_uncertainty(unc_t, kind, true_values) if unc_t is not None else None
+    uncertainty = None
+    if unc_t is not None:
+        uncertainty = parse_uncertainty(
+            unc_t, kind, true_values,
+            actuated=kind == "ackermann" and robot.true.actuated,
+            delay_steps=1 if delay == "period" else 0, controller=controller)
     robust = None
     if robust_t is not None:
         robust = parse_robust(robust_t, requirement_names(requirements, kind),

@@ -66,6 +66,11 @@ class Design:
         return self.robot.kind
 
     @property
+    def delay_steps(self) -> int:
+        """Control periods between a measurement and the command computed from it acting."""
+        return 1 if self.compute_delay == "period" else 0
+
+    @property
     def controller_label(self) -> str:
         """What runs, for people: "polar + PID", "PID speed loop", "MPC (rti, N = 20, ...)"."""
         if self.controller == "mpc" and self.mpc is not None:
@@ -88,7 +93,7 @@ class Design:
             speed_pid=self.speed_pid,
             start=self.simulation.start,
             steering_rate=self.limits.steering_rate if self.limits is not None else math.inf,
-            delay_steps=1 if self.compute_delay == "period" else 0,
+            delay_steps=self.delay_steps,
         )
         return replace(loop, **changes) if changes else loop
 

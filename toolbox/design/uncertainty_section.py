@@ -10,6 +10,13 @@
     com_offset_y = { mean = 0.0, std = 0.01 }  # normal, truncated to physical values
     encoder_ticks = { low = 512, high = 4096 } # whole numbers: uniform over low..high
 
+    [uncertainty.loop]             # parameters of the loop around the robot
+    compute_delay_samples = { low = 0, high = 2 }  # whole control periods (replaces the
+                                   # design's control.compute_delay; polar/PID designs)
+    steering_time_constant = { low = 0.0, high = 0.05 }  # s, Ackermann with a steering
+                                   # actuator (robot.steering_rate_limit_deg_s or
+                                   # robot.steering_time_constant)
+
     [requirements.robust]
     min_yield = 0.95               # fraction of samples meeting every requirement
     [requirements.robust.requirements]
@@ -43,8 +50,12 @@ ROBOT_KEYS = {
     "ackermann": ("mass", "lin_friction", "traction_radius", "wheelbase"),
 }
 SIGNED_KEYS = ("com_offset_x", "com_offset_y")
-NONNEGATIVE_KEYS = ("radius_load_sensitivity",)
-INTEGER_KEYS = ("encoder_ticks",)
+NONNEGATIVE_KEYS = ("radius_load_sensitivity", "compute_delay_samples",
+                    "steering_time_constant")
+INTEGER_KEYS = ("encoder_ticks", "compute_delay_samples")
+# keys of [uncertainty.loop]; the delay's nominal is the design's control.compute_delay
+LOOP_KEYS = ("compute_delay_samples", "steering_time_constant")
+MAX_DELAY_SAMPLES = 100  # as sim/closedloop.py MAX_DELAY_STEPS
 DEFAULT_SAMPLES = 1000
 STABILITY_LOOP = {"diffdrive": "wheels", "ackermann": "speed"}
 MARGIN_KEYS = ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "delay_margin_samples",
@@ -122,6 +133,18 @@ class Uncertainty:
     def keys(self) -> tuple[str, ...]:
         return tuple(p.key for p in self.parameters)
 
+    @property
+    def delay_index(self) -> int | None:
+        """Column of ``compute_delay_samples`` in the sample values, None when not sampled."""
+        keys = self.keys
+        return keys.index("compute_delay_samples") if "compute_delay_samples" in keys else None
+
+    @property
+    def max_delay(self) -> int:
+        """The largest compute delay a sample can draw [control periods] (0: not sampled)."""
+        i = self.delay_index
+        return 0 if i is None else int(math.floor(self.parameters[i].distribution.high))
+
 
 @dataclass(frozen=True)
 class RobustRequirements:
@@ -158,8 +181,11 @@ def requirement_names(requirements: Requirements | None, kind: str) -> tuple[str
     return tuple(names)
 
 
-def parse_uncertainty(table: Table, kind: str, true_values: dict) -> Uncertainty:
-    """Read ``[uncertainty]``; ``true_values`` are the true robot's keys as the file gives them."""
+def parse_uncertainty(table: Table, kind: str, true_values: dict, *, actuated: bool = False,
+                      delay_steps: int = 0, controller: str = "polar_pid") -> Uncertainty:
+    """Read ``[uncertainty]``; ``true_values`` are the true robot's keys as the file gives them,
+    ``actuated`` whether the Ackermann plant has a steering actuator, ``delay_steps`` the
+    design's compute delay [periods], ``controller`` what runs (``Design.controller``)."""
     samples = table.integer("samples", DEFAULT_SAMPLES, minimum=1)
     seed = table.integer("seed", 0, minimum=0)
     params: list[UncertainParameter] = []
@@ -178,15 +204,41 @@ def parse_uncertainty(table: Table, kind: str, true_values: dict) -> Uncertainty
             params.append(UncertainParameter(key, _distribution(robot_t, key, nominal), nominal))
         robot_t.finish()
     loop_t = table.table("loop")
-    if loop_t is not None and loop_t.data:
-        name = next(iter(loop_t.data))
-        raise loop_t.error(name, "is not a loop parameter this closed loop has (it models no "
-                           "compute delay or steering actuator to vary)")
+    if loop_t is not None:
+        for key in list(loop_t.data):
+            _check_loop_key(loop_t, key, kind, actuated, controller)
+            nominal = (float(delay_steps) if key == "compute_delay_samples"
+                       else float(true_values.get(key) or 0.0))
+            dist = _distribution(loop_t, key, nominal, "loop")
+            if key == "compute_delay_samples" and dist.high > MAX_DELAY_SAMPLES:
+                raise loop_t.error(key, f"must stay within 0..{MAX_DELAY_SAMPLES} control "
+                                   "periods", dist.high)
+            params.append(UncertainParameter(key, dist, nominal))
+        loop_t.finish()
     table.finish()
     if not params:
-        raise table.error("robot", "must name at least one uncertain parameter")
+        raise table.error("robot", "must name at least one uncertain parameter (in "
+                          "[uncertainty.robot] or [uncertainty.loop])")
     base = tuple((k, float(v)) for k, v in true_values.items() if v is not None)
     return Uncertainty(tuple(params), samples, seed, base)
+
+
+def _check_loop_key(t: Table, key: str, kind: str, actuated: bool, controller: str) -> None:
+    """One-line errors for a key of ``[uncertainty.loop]`` the design cannot vary."""
+    if key not in LOOP_KEYS:
+        import difflib
+
+        close = difflib.get_close_matches(key, LOOP_KEYS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise t.error(key, f"is not a loop parameter{hint}; allowed: {', '.join(LOOP_KEYS)}")
+    if key == "steering_time_constant" and (kind != "ackermann" or not actuated):
+        what = ("the differential drive has no steering" if kind != "ackermann" else
+                "this car's plant has no steering actuator: give robot."
+                "steering_rate_limit_deg_s or robot.steering_time_constant")
+        raise t.error(key, f"needs a steering actuator in the plant ({what})")
+    if key == "compute_delay_samples" and controller == "mpc":
+        raise t.error(key, "is for the polar/PID loop; the MPC's compute delay is "
+                      "control.compute_delay (one MPC period)")
 
 
 def _nominal(true_values: dict, key: str) -> float:
@@ -198,7 +250,8 @@ def _nominal(true_values: dict, key: str) -> float:
     return float(value)
 
 
-def _distribution(parent: Table, key: str, nominal: float) -> Distribution:
+def _distribution(parent: Table, key: str, nominal: float, group: str = "robot"
+                  ) -> Distribution:
     if not isinstance(parent.data.get(key), dict):
         raise parent.error(key, "must be an inline table { low = .., high = .. }, "
                            "{ rel = .. } or { mean = .., std = .. }", parent.data.get(key))
@@ -213,7 +266,7 @@ def _distribution(parent: Table, key: str, nominal: float) -> Distribution:
     if t.has("rel"):
         rel = t.number("rel", positive=True, maximum=0.99)
         if nominal == 0:
-            raise t.error("rel", f"needs a nonzero value of robot.{key}; give low and high")
+            raise t.error("rel", f"needs a nonzero value of {group}.{key}; give low and high")
         low, high = sorted((nominal * (1 - rel), nominal * (1 + rel)))
         dist = Distribution("uniform", low, high, integer=integer)
     elif t.has("mean"):
@@ -226,7 +279,7 @@ def _distribution(parent: Table, key: str, nominal: float) -> Distribution:
         if not low <= mean <= high:
             raise t.error("mean", f"must lie within [low, high] = [{low:g}, {high:g}]", mean)
         if mean < floor or (strict and mean <= 0):
-            raise t.error("mean", f"must be a physical value of robot.{key} "
+            raise t.error("mean", f"must be a physical value of {group}.{key} "
                           f"({'> 0' if strict else f'>= {floor:g}'})", mean)
         dist = Distribution("normal", max(low, floor), high, mean, std, integer)
         if strict and dist.low <= 0:
@@ -236,7 +289,7 @@ def _distribution(parent: Table, key: str, nominal: float) -> Distribution:
         low = t.number("low")
         high = t.number("high")
         if integer and (low != int(low) or high != int(high)):
-            raise t.error("low", f"robot.{key} is a whole number: low and high must be too",
+            raise t.error("low", f"{group}.{key} is a whole number: low and high must be too",
                           low)
         if not high > low:
             raise t.error("high", f"must be above low = {low:g}", high)
@@ -244,7 +297,7 @@ def _distribution(parent: Table, key: str, nominal: float) -> Distribution:
     bad_low = dist.low < floor or (strict and dist.low <= 0)
     if bad_low:
         rule = "> 0" if strict else f">= {floor:g}"
-        raise t.error("low" if t.has("low") else "rel", f"gives robot.{key} values that must be "
+        raise t.error("low" if t.has("low") else "rel", f"gives {group}.{key} values that must be "
                       f"{rule}", dist.low)
     t.finish()
     return dist

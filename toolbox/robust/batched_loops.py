@@ -77,8 +77,26 @@ def _rk4_map(a: np.ndarray, b: np.ndarray, dt: float, substeps: int):
     return ad, bd
 
 
-def _series_discrete(pa, pb, pc, g: PIDGains, dt: float) -> LoopStack:
-    """L(z) = P(z) C(z) I, the same PID on each channel (``loops._series_discrete``)."""
+def _delayed(pa, pb, pc, steps: int):
+    """Stacked ``implemented.delayed``: the plant behind ``steps`` periods of compute delay."""
+    if steps == 0:
+        return pa, pb, pc
+    n, na, m = pb.shape
+    nq = steps * m
+    a = np.zeros((n, na + nq, na + nq))
+    a[:, :na, :na] = pa
+    a[:, :na, na + nq - m:] = pb
+    a[:, na + m:, na:na + nq - m] = np.eye(nq - m)
+    b = np.zeros((n, na + nq, m))
+    b[:, na:na + m] = np.eye(m)
+    c = np.concatenate([pc, np.zeros((n, pc.shape[1], nq))], axis=2)
+    return a, b, c
+
+
+def _series_discrete(pa, pb, pc, g: PIDGains, dt: float, delay_steps: int = 0) -> LoopStack:
+    """L(z) = P(z) C(z) I, the same PID on each channel (``loops._series_discrete``), with
+    ``delay_steps`` periods of compute delay between the PID and the plant."""
+    pa, pb, pc = _delayed(pa, pb, np.asarray(pc), delay_steps)
     ac, bc, cc, dc = pid_discrete(g, dt)
     n, _, p = pb.shape
     eye = np.eye(p)
@@ -136,9 +154,10 @@ def diffdrive_speed_stack(t: dict[str, np.ndarray]):
 
 
 def diffdrive_loop_stacks(t: dict[str, np.ndarray], nominal, g: PIDGains, dt: float,
-                          integrator: str, substeps: int, encoder: str
+                          integrator: str, substeps: int, encoder: str, delay_steps: int = 0
                           ) -> dict[str, tuple[LoopStack, LoopStack]]:
-    """(continuous, implemented) stacks of every differential-drive loop by name."""
+    """(continuous, implemented) stacks of every differential-drive loop by name;
+    ``delay_steps``: the compute delay of the implemented loops [control periods]."""
     a, b, cphi = diffdrive_speed_stack(t)
     n = a.shape[0]
     scale = np.diag([nominal.encoder_radius_left, nominal.encoder_radius_right])
@@ -162,7 +181,7 @@ def diffdrive_loop_stacks(t: dict[str, np.ndarray], nominal, g: PIDGains, dt: fl
     big_a[:, 2:, :2] = sc[None] @ e
     big_b = np.concatenate([bd, sc[None] @ f], axis=1)
     big_c = np.broadcast_to(np.hstack([np.zeros((2, 2)), np.eye(2)]), (n, 2, 4))
-    disc = _series_discrete(big_a, big_b, big_c, g, dt)
+    disc = _series_discrete(big_a, big_b, big_c, g, dt, delay_steps)
     half = nominal.encoder_wheelbase / 2
     to_body = np.array([[0.5, 0.5], [-0.5 / half, 0.5 / half]])
     cont_b, disc_b = cont.transform(to_body), disc.transform(to_body)
@@ -176,8 +195,10 @@ def diffdrive_loop_stacks(t: dict[str, np.ndarray], nominal, g: PIDGains, dt: fl
 
 
 def ackermann_loop_stacks(t: dict[str, np.ndarray], g: PIDGains, dt: float, integrator: str,
-                          substeps: int) -> dict[str, tuple[LoopStack, LoopStack]]:
-    """(continuous, implemented) stacks of the Ackermann speed loop."""
+                          substeps: int, delay_steps: int = 0
+                          ) -> dict[str, tuple[LoopStack, LoopStack]]:
+    """(continuous, implemented) stacks of the Ackermann speed loop; ``delay_steps``: the
+    compute delay of the implemented loop [control periods]."""
     a = (-t["lin_friction"] / t["mass"])[:, None, None]
     b = (1 / (t["mass"] * t["traction_radius"]))[:, None, None]
     n = a.shape[0]
@@ -187,4 +208,4 @@ def ackermann_loop_stacks(t: dict[str, np.ndarray], g: PIDGains, dt: float, inte
         ad, bd = 1 + dt * a, dt * b
     else:
         ad, bd = _rk4_map(a, b, dt, substeps)
-    return {"speed": (cont, _series_discrete(ad, bd, one, g, dt))}
+    return {"speed": (cont, _series_discrete(ad, bd, one, g, dt, delay_steps))}

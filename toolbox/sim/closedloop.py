@@ -9,9 +9,12 @@ Timing of one step k (the same for every design, documented once here):
   3. hold the commands over [t_k, t_k + dT] and integrate the plant (seed Euler or RK4);
   4. the encoders read the new state, odometry integrates the increments;
   5. log every signal: row k+1 = the state after step k with the commands applied during it.
-With ``delay_steps = 1`` (the design's ``control.compute_delay = "period"``) the commands
-computed in step k are applied during step k+1 (a controller that needs its period to
-compute); the MPC, an external controller, delays its own commands by its period instead.
+With ``delay_steps = d`` (the design's ``control.compute_delay = "period"`` is d = 1; a sweep's
+``uncertainty.loop.compute_delay_samples`` any small d) the commands computed in step k are
+applied during step k+d (a controller that needs its period to compute), through a buffer of
+the last d commands; the MPC, an external controller, delays its own commands by its period
+instead. With ``delay_buffer = D`` the buffer holds D commands and the delay is the loop
+parameter ``delay_steps`` (0..D, one compiled step for robots with different delays).
 An Ackermann plant with a steering actuator (``AckermannParams.actuated``) carries the wheel
 angle ``steering_actual``; ``steering`` is the command.
 
@@ -86,6 +89,7 @@ class ExternalCommand:
     limits: tuple[float, ...]
 
 
+MAX_DELAY_STEPS = 100  # a compute delay beyond this many periods is not a compute delay
 DIVERGENCE_LIMIT = 1e6  # a speed or controller state beyond this magnitude counts as diverged
 # States that grow without bound in a healthy run: the step counter, positions, accumulated
 # wheel angles and encoder counts (a 1e6-tick encoder passes 1e6 counts in one revolution),
@@ -114,15 +118,25 @@ class ClosedLoop:
     external: ExternalCommand | None = None
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     steering_rate: float = math.inf  # rad/s: the polar's steering command is rate-limited
-    delay_steps: int = 0             # 0, or 1: commands applied one step after computing
+    delay_steps: int = 0             # commands applied this many steps after computing
+    delay_buffer: int | None = None  # D: delay_steps (<= D) is a parameter of the step
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and math.isfinite(self.dt)):
             raise SimulationError(f"dt must be finite and > 0, got {self.dt!r}")
         if self.substeps < 1:
             raise SimulationError(f"substeps must be >= 1, got {self.substeps!r}")
-        if self.delay_steps not in (0, 1):
-            raise SimulationError(f"delay_steps must be 0 or 1, got {self.delay_steps!r}")
+        for name in ("delay_steps", "delay_buffer"):
+            value = getattr(self, name)
+            if value is None and name == "delay_buffer":
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or \
+                    not 0 <= value <= MAX_DELAY_STEPS:
+                raise SimulationError(f"{name} must be a whole number of steps in 0.."
+                                      f"{MAX_DELAY_STEPS}, got {value!r}")
+        if self.delay_buffer is not None and self.delay_steps > self.delay_buffer:
+            raise SimulationError(f"delay_steps {self.delay_steps} exceeds the buffer of "
+                                  f"{self.delay_buffer} steps")
 
     @property
     def actuated(self) -> bool:
@@ -167,10 +181,17 @@ class ClosedLoop:
                 parts.append(("pid", ("pid_i", "pid_e", "pid_sat"), np.zeros(3)))
             if self._rate_limited:
                 parts.append(("steer_cmd", ("steering_command_prev",), np.zeros(1)))
-            if self.delay_steps:
-                parts.append(("delay", ("command_delayed_0", "command_delayed_1"),
-                              np.zeros(2)))
+            for j in range(1, self._buffer_steps + 1):
+                # the command computed j steps ago (j = 1 keeps its original names)
+                tag = "" if j == 1 else f"{j}"
+                parts.append((f"delay{tag}", (f"command_delayed{tag}_0",
+                                              f"command_delayed{tag}_1"), np.zeros(2)))
         return parts
+
+    @property
+    def _buffer_steps(self) -> int:
+        """Commands the delay buffer holds."""
+        return self.delay_steps if self.delay_buffer is None else self.delay_buffer
 
     @cached_property
     def state_names(self) -> tuple[str, ...]:
@@ -325,10 +346,7 @@ class ClosedLoop:
             else:
                 command = self._car(z, s, new, log, v_ref, w_ref, meas_v, speed_gains,
                                     nominal, dt)
-            if self.delay_steps:
-                # computed now, applied during the next step; this step gets the last one
-                new["delay"] = command
-                command = z[s["delay"]]
+            command = self._delay(z, s, new, command, pack)
         if v_ref is not None:
             log["v_ref"] = v_ref
             log["omega_ref" if self.kind == "diffdrive" else "steering_ref"] = w_ref
@@ -368,6 +386,25 @@ class ClosedLoop:
         fn = ca.Function("closed_loop_step", [z, ext, pack.vector()], [z_next, values],
                          ["z", "ext", "p"], ["z_next", "log"])
         return names, fn, tuple(pack.names), pack.numeric()
+
+    def _delay(self, z, s, new, command, pack: ParamPack):
+        """The command applied this step: computed ``delay_steps`` steps ago (the buffer shifts
+        by one; the one computed now enters it)."""
+        depth = self._buffer_steps
+        if depth == 0:
+            return command
+        keys = ["delay" if j == 1 else f"delay{j}" for j in range(1, depth + 1)]
+        held = [z[s[key]] for key in keys]
+        new[keys[0]] = command
+        for j in range(1, depth):
+            new[keys[j]] = held[j - 1]
+        if self.delay_buffer is None:
+            return held[-1]
+        d = pack.scalar("delay_steps", float(self.delay_steps))
+        applied = command
+        for j in range(1, depth + 1):
+            applied = ca.if_else(d == j, held[j - 1], applied)
+        return applied
 
     def _wheels(self, z, s, new, log, ref, ramp, t, v_ref, w_ref, meas_l, meas_r, gains,
                 nominal, dt):
