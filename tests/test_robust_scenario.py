@@ -49,7 +49,7 @@ def test_generator_refuses_what_it_does_not_know():
     x = ca.SX.sym("x", 1)
     f = ca.Function("f", [x, ca.SX.sym("e", 0), ca.SX.sym("p", 1)],
                     [ca.erfinv(x), ca.SX(0, 1)])
-    assert generate(f) is None  # the caller falls back to CasADi's map
+    assert generate(f, np.full(1, 1e6)) is None  # the caller falls back to CasADi's map
 
 
 SPEED = """

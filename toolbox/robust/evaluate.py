@@ -91,13 +91,27 @@ class Evaluator:
             odometry = design.requirements.scenario.odometry_error_m is not None
             spec = scenario_spec(design, odometry)
             if uses_mpc(design):
-                self._scenario = MpcScenario(self._with_symbolic_inertia(design), spec)
+                changes = self._loop_changes()
+                changes.pop("delay_buffer", None)  # refused for MPC designs by the loader
+                self._scenario = MpcScenario(self._with_symbolic_inertia(design), spec,
+                                             **changes)
                 self._loop = self._scenario.loop
             else:
-                self._loop = self._with_symbolic_inertia(design).closed_loop()
+                self._loop = self._with_symbolic_inertia(design).closed_loop(
+                    **self._loop_changes())
                 self._scenario = BatchScenario(self._loop, design.simulation.duration, spec,
                                                self.batch, self.compile)
         return self._scenario
+
+    def _loop_changes(self) -> dict:
+        """A sampled compute delay makes the delay a parameter of the step (a buffer of the
+        largest delay drawn); a sampled steering lag keeps the lag in the plant at tau = 0."""
+        changes: dict = {}
+        if self.unc.delay_index is not None:
+            changes["delay_buffer"] = max(self.unc.max_delay, self.design.delay_steps)
+        if "steering_time_constant" in self.unc.keys:
+            changes["steering_lag"] = True
+        return changes
 
     def _with_symbolic_inertia(self, design):
         """A sampled inertia needs Iz as an input of the loop, not derived from M and r."""
@@ -118,6 +132,8 @@ class Evaluator:
         for i, name in enumerate(loop.parameter_names):
             if name.startswith("true.") and name[5:] in cols:
                 p[i] = cols[name[5:]]
+            elif name == "delay_steps" and "compute_delay_samples" in cols:
+                p[i] = cols["compute_delay_samples"]
         return p
 
     def prepare(self) -> None:
@@ -149,13 +165,30 @@ class Evaluator:
         return out
 
     def _loops(self, cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The loop requirements; samples with a sampled compute delay are grouped by their
+        delay (one stack of loops per delay: the buffer's size is the loop's order)."""
+        delays = cols.get("compute_delay_samples")
+        if delays is None:
+            return self._loops_with(cols, self.design.delay_steps)
+        n = delays.shape[0]
+        out: dict[str, np.ndarray] = {}
+        for d in np.unique(delays):
+            rows = np.flatnonzero(delays == d)
+            part = self._loops_with({k: v[rows] for k, v in cols.items()}, int(d))
+            for key, v in part.items():
+                if key not in out:
+                    out[key] = np.empty(n, dtype=v.dtype)
+                out[key][rows] = v
+        return out
+
+    def _loops_with(self, cols: dict[str, np.ndarray], delay: int) -> dict[str, np.ndarray]:
         d, sim = self.design, self.design.simulation
         if d.kind == "diffdrive":
             stacks = diffdrive_loop_stacks(cols, d.robot.nominal, d.wheel_pid, sim.dt,
-                                           sim.integrator, sim.substeps, d.encoder)
+                                           sim.integrator, sim.substeps, d.encoder, delay)
         else:
             stacks = ackermann_loop_stacks(cols, d.speed_pid, sim.dt, sim.integrator,
-                                           sim.substeps)
+                                           sim.substeps, delay)
         out: dict[str, np.ndarray] = {}
         cache: dict[tuple[str, int], dict[str, np.ndarray]] = {}
         need: dict[tuple[str, int], set[str]] = {}  # the margins each view must compute

@@ -26,7 +26,7 @@ from toolbox.sim.references import (
     PointReference,
     WheelSpeedReference,
 )
-from toolbox.sim.simulator import DIVERGENCE_LIMIT, steps_for
+from toolbox.sim.simulator import steps_for
 
 STEPS_PER_CALL = 200  # as the simulator's chunk: mapaccum builds slowly beyond a few hundred
 
@@ -63,8 +63,8 @@ def scenario_spec(design, odometry: bool) -> ScenarioSpec:
 class BatchRunner:
     """``B`` robots for ``m`` steps in one call: (z (n_z, B), ext (n_ext, B), p (n_p, B)) ->
     (z after m steps (n_z, B), logged signals (k, B, m), diverged (B,)); a robot diverged when
-    a state went beyond ``DIVERGENCE_LIMIT`` or became non-finite after any step (the
-    simulator's rule, judged per step).
+    a state became non-finite or went beyond its limit in ``ClosedLoop.divergence_limits``
+    after any step (the simulator's rule, from the same limits, judged per step).
 
     Runs the batched C of ``batchc.py`` where it compiles, else CasADi's ``map`` over a
     ``mapaccum`` (compiled by ``compiled.py`` where possible): the same numbers either way."""
@@ -83,13 +83,20 @@ class BatchRunner:
         if compile:
             from toolbox.robust.batchc import load
 
-            self._native = load(self.reduced)
+            self._native = load(self.reduced, loop.divergence_limits)
         self.flexible = self._native is not None  # any number of robots per call
         if self._native is not None:
             self.engine = self._native.engine
             return
-        # the fallback logs the largest |state| of each step beside the signals
-        big = ca.mmax(ca.fabs(z_next)) if n_z else ca.SX(0)
+        # the fallback logs beside the signals the largest |state| / limit of each step, plus
+        # the sum of (x - x) over all states: NaN exactly when a state is not finite
+        limits = loop.divergence_limits
+        bounded = [i for i in range(n_z) if np.isfinite(limits[i])]
+        big = ca.SX(0)
+        if bounded:
+            big = ca.mmax(ca.vertcat(*[ca.fabs(z_next[i]) / limits[i] for i in bounded]))
+        if n_z:
+            big = big + ca.sum1(z_next - z_next)
         with_big = ca.Function("robust_step_big", [z, ext, p], [z_next, ca.vertcat(picked,
                                                                                      big)])
         acc = with_big.mapaccum("robust_acc", m)
@@ -118,7 +125,8 @@ class BatchRunner:
         # map: robot j's m columns side by side, so column j m + s is robot j after step s
         logs = np.array(out[1]).reshape((self.k + 1, self.batch, self.m))
         big = logs[-1]
-        diverged = ~np.all(np.isfinite(big) & (big <= DIVERGENCE_LIMIT), axis=1)
+        with np.errstate(invalid="ignore"):
+            diverged = ~np.all(np.isfinite(big) & (big <= 1.0), axis=1)
         return z_new, logs[:-1], diverged
 
 
@@ -217,11 +225,11 @@ class MpcScenario:
     """Robot by robot with the design's MPC (built once, reused: it only knows the nominal
     robot); the same metrics as ``BatchScenario``."""
 
-    def __init__(self, design, spec: ScenarioSpec) -> None:
+    def __init__(self, design, spec: ScenarioSpec, **changes) -> None:
         from toolbox.mpc.run import mpc_closed_loop, mpc_controller
 
         self.design, self.spec = design, spec
-        self.loop = mpc_closed_loop(design)
+        self.loop = mpc_closed_loop(design, **changes)  # changes: e.g. steering_lag
         self.controller = mpc_controller(design, self.loop)
         self.engine = "MPC, robot by robot"
 

@@ -120,6 +120,8 @@ class ClosedLoop:
     steering_rate: float = math.inf  # rad/s: the polar's steering command is rate-limited
     delay_steps: int = 0             # commands applied this many steps after computing
     delay_buffer: int | None = None  # D: delay_steps (<= D) is a parameter of the step
+    steering_lag: bool = False       # the actuator's lag even at time constant 0 (a sweep
+                                     # varies it; exp(-h/0) = 0 makes it the ideal actuator)
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and math.isfinite(self.dt)):
@@ -238,7 +240,7 @@ class ClosedLoop:
                 return seed_diffdrive_step(x, u, p, dt)
             return rk4_diffdrive_step(x, u, p, dt, self.substeps)
         if self.actuated:
-            lag = self.robot.true.steering_time_constant > 0
+            lag = self.steering_lag or self.robot.true.steering_time_constant > 0
             if self.integrator == "seed":
                 return seed_ackermann_actuated_step(x, u, p, dt, lag)
             return rk4_ackermann_actuated_step(x, u, p, dt, self.substeps, lag)
