@@ -143,7 +143,7 @@ class Uncertainty:
     def max_delay(self) -> int:
         """The largest compute delay a sample can draw [control periods] (0: not sampled)."""
         i = self.delay_index
-        return 0 if i is None else int(math.floor(self.parameters[i].distribution.high))
+        return 0 if i is None else math.floor(self.parameters[i].distribution.high)
 
 
 @dataclass(frozen=True)
