@@ -163,3 +163,35 @@ def test_delay_margin_drops_by_one_period_diffdrive(integrator, seed):
                                rtol=1e-10, atol=1e-12 * np.abs(wl).max())
     np.testing.assert_allclose(wl, with_delay(w0, dt).frequency_response(w), rtol=1e-10,
                                atol=1e-12 * np.abs(wl).max())
+
+
+@pytest.mark.parametrize("seed", [31, 42])  # robots with wc dt 0.1 and 0.07: a visible lag
+def test_bode_design_on_the_implemented_basis_sees_the_delay(seed):
+    # closed form: the PI that puts L(e^{j wc dt}) = -e^{j PM} on the delayed loop gives, on the
+    # loop without the delay, the same |L| = 1 at wc with PM + wc dt (the z^-1's lag)
+    from toolbox.analysis.tuning import design_bode
+
+    rng = np.random.default_rng(seed)
+    design = _stable_design("ackermann", rng, "rk4")
+    dt = design.simulation.dt
+    # well above the plant's pole a = b / M (plant lag near 90 deg: a PI reaches 55 deg)
+    true = design.robot.true
+    wc, pm = min(5 * true.lin_friction / true.mass, 0.1 / dt), 55.0
+    late = design_bode(design, "speed", wc, pm, basis="implemented")
+    assert late.achieved["crossover_rad_s"] == pytest.approx(wc, rel=MARGIN_RTOL)
+    assert late.achieved["phase_margin_deg"] == pytest.approx(pm, abs=MARGIN_RTOL * 360)
+    plain = dataclasses.replace(design, compute_delay="none", speed_pid=late.gains)
+    m = margins(design_loops(plain)["speed"].implemented_ss)
+    k = int(np.argmin(np.abs(np.log(np.array(m.gain_crossovers) / wc))))
+    assert m.gain_crossovers[k] == pytest.approx(wc, rel=MARGIN_RTOL)
+    assert m.phase_margins_deg[k] == pytest.approx(pm + math.degrees(wc * dt),
+                                                   abs=MARGIN_RTOL * 360)
+    # the gains designed without the delay, run with it, lose exactly wc dt of phase margin
+    other = design_bode(dataclasses.replace(design, compute_delay="none"), "speed", wc, pm,
+                        basis="implemented")
+    m = margins(design_loops(dataclasses.replace(design, speed_pid=other.gains))["speed"]
+                .implemented_ss)
+    k = int(np.argmin(np.abs(np.log(np.array(m.gain_crossovers) / wc))))
+    assert math.degrees(wc * dt) > 1.0
+    assert m.phase_margins_deg[k] == pytest.approx(pm - math.degrees(wc * dt),
+                                                   abs=MARGIN_RTOL * 360)
