@@ -52,8 +52,6 @@ samples = 600
 seed = 17
 [uncertainty.loop]
 compute_delay_samples = {{ low = 0, high = 2 }}
-[uncertainty.robot]
-lin_friction = {{ rel = 1e-9 }}
 """
 GAINS = {"kp": 0.2, "ki": 1.0}
 
