@@ -218,3 +218,22 @@ def test_pole_goal_requirement_fails_with_the_least_damped_pole(tmp_path, capsys
     out = capsys.readouterr().out
     assert "speed.continuous.damping_min" in out and "0.6901 >=      0.95" in out
     assert "least damped pole -2.66668+2.7965j" in out
+
+
+def test_designs_that_differ_only_in_compute_delay_do_not_share_an_analysis(seed_designs):
+    """The loop analysis is cached on the numbers that define the loops: the compute delay is
+    one of them (it moved the implemented phase margin of the seed car; the oracle is the
+    delayed design analysed alone, the cache emptied first)."""
+    import dataclasses
+
+    import toolbox.analysis.check as check_module
+
+    plain = seed_designs["ackermann_speed"]
+    delayed = dataclasses.replace(plain, compute_delay="period")
+    assert delayed.delay_steps == 1
+    check_design(plain)  # fills the cache
+    shared = check_design(delayed).loops["speed"].implemented.phase_margin_deg
+    check_module._ANALYSED.store.clear()
+    alone = check_design(delayed).loops["speed"].implemented.phase_margin_deg
+    assert shared == alone
+    assert alone < check_design(plain).loops["speed"].implemented.phase_margin_deg

@@ -180,7 +180,7 @@ def analysis_key(design: Design) -> tuple:
     sim = design.simulation
     gains = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
     return (design.robot, gains, sim.dt, sim.integrator, sim.substeps,
-            design.encoder if design.kind == "diffdrive" else "")
+            design.encoder if design.kind == "diffdrive" else "", design.delay_steps)
 
 
 def _analyse_cached(key, design: Design):
