@@ -105,6 +105,9 @@ def test_unstable_design_fails_with_its_poles(tmp_path, capsys):
     out = capsys.readouterr().out
     assert re.search(r"wheel_left.implemented.stable .* NO", out)
     assert "unstable poles" in out
+    # the continuous 2x2 loop is stable with disk margin 2: its pole check must agree (it read
+    # UNSTABLE when it tried gains of 2e8, where eigenvalues lose the sign's digits)
+    assert re.search(r"wheels.selfcheck +0 <= +0 +disagreements yes", out), out
     doc = json.loads(js.read_text())["designs"][0]
     poles = doc["loops"]["wheel_left"]["implemented"]["unstable_poles"]
     assert poles and all(math.hypot(*p) >= 1 for p in poles)
@@ -237,3 +240,19 @@ def test_designs_that_differ_only_in_compute_delay_do_not_share_an_analysis(seed
     alone = check_design(delayed).loops["speed"].implemented.phase_margin_deg
     assert shared == alone
     assert alone < check_design(plain).loops["speed"].implemented.phase_margin_deg
+
+
+def test_multivariable_disk_pole_check_still_catches_a_wrong_margin(seed_designs):
+    """Clamping the corner gains to 1e-3..1e3 must not blind the check: a margin claimed
+    above the true one puts a corner outside the stable region."""
+    from toolbox.analysis.check import _mimo_check
+    from toolbox.analysis.loops import design_loops
+    from toolbox.analysis.margins import mimo_disk_margin
+
+    ss = design_loops(seed_designs["diffdrive_wheel_speed"])["wheels"].implemented_ss
+    alpha, _ = mimo_disk_margin(ss)
+    ok = {i.name: i.ok for i in _mimo_check(ss, alpha).items}
+    assert ok["multivariable disk margin (poles)"]
+    wrong = min(1.999, alpha * 1.6)
+    bad = {i.name: i.ok for i in _mimo_check(ss, wrong).items}
+    assert not bad["multivariable disk margin (poles)"]

@@ -342,6 +342,10 @@ def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
         from toolbox.analysis.selfcheck import inside_gains
 
         g_lo, g_hi = inside_gains(*disk_gain_interval(alpha))
+        # within 1e-3..1e3, as the one-loop disk check: a disk margin near 2 spans gains of
+        # 1e-8..1e8, where the closed loop's eigenvalues lose the digits that tell its sign
+        # (a stable continuous loop read UNSTABLE at 2e8)
+        g_lo, g_hi = max(g_lo, 1e-3), min(g_hi, 1e3)
         corners = [(f1, f2) for f1 in (g_lo, g_hi) for f2 in (g_lo, g_hi)]
         ok = True
         for f1, f2 in corners:
