@@ -238,3 +238,26 @@ def test_ranks_equal_scipy_rankdata(case):
     if case % 2:
         x = x + rng.standard_normal(n)  # mostly distinct values
     assert np.array_equal(_ranks(x), rankdata(x, method="average"))
+
+
+def test_a_parameter_that_only_breaks_ties_does_not_rank():
+    """A delay in whole periods sets the metric; a second parameter moves it by 1e-12 of its
+    spread. On exact ranks that second parameter orders every tie group (rho about 0.3 here);
+    with differences below TIE_SPREAD of the spread tied, it scores what it explains: nothing.
+    A real effect (1e-3 of the spread) still ranks."""
+    from toolbox.robust.sensitivity import _ranks, first_order_indices, rank_correlations
+
+    rng = np.random.default_rng(3)
+    n = 600
+    delay = rng.integers(0, 3, n).astype(float)
+    x = rng.uniform(0, 1, n)
+    values = np.stack([delay, x], axis=1)
+    metric = 10.0 - 3.0 * delay + 1e-12 * x
+    exact = np.corrcoef(_ranks(metric), _ranks(x))[0, 1]
+    assert exact > 0.2  # the artefact the tie rule removes
+    rho = rank_correlations(values, metric)
+    s1 = first_order_indices(values, metric)
+    assert rho[0] < -0.99 and s1[0] > 0.9
+    assert abs(rho[1]) < 0.1 and s1[1] < 0.05  # sampling noise of n = 600: |rho| ~ 0.04
+    real = 10.0 - 3.0 * delay + 6e-3 * x  # 1e-3 of the spread 6
+    assert rank_correlations(values, real)[1] > 0.2

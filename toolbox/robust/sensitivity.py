@@ -21,17 +21,25 @@ import itertools
 
 import numpy as np
 
+# metric values closer than this share of the metric's spread over the sweep are ties: a
+# parameter that moves the metric by less cannot matter, yet where another parameter takes few
+# values (a delay in whole periods) it would order every tie group and score high on ranks
+TIE_SPREAD = 1e-6
 
-def _ranks(x: np.ndarray) -> np.ndarray:
+
+def _ranks(x: np.ndarray, tie: float = 0.0) -> np.ndarray:
     """Average ranks (1-based, ties share their mean rank) of a 1-D array without NaN: what
     ``scipy.stats.rankdata(x, method="average")`` returns (``tests/test_robust_sweep.py``
     compares them), without importing ``scipy.stats`` (about 0.8 s, a sixth of a
-    ``toolbox check designs/``)."""
+    ``toolbox check designs/``). With ``tie`` > 0, sorted neighbours at most ``tie`` apart
+    share a rank (a chain of such neighbours is one group)."""
     x = np.asarray(x)
     n = x.size
     order = np.argsort(x, kind="stable")
     y = x[order]
-    first = np.concatenate(([True], y[:-1] != y[1:])) if n else np.zeros(0, bool)
+    with np.errstate(invalid="ignore"):  # inf - inf: equal infinities, a tie
+        new = (y[1:] - y[:-1] > tie) if tie > 0 else (y[:-1] != y[1:])
+    first = np.concatenate(([True], new)) if n else np.zeros(0, bool)
     starts = np.flatnonzero(first)
     counts = np.diff(starts, append=n)
     # a tie group from start s of c members has ranks s+1 .. s+c: their mean is exact in binary
@@ -41,6 +49,13 @@ def _ranks(x: np.ndarray) -> np.ndarray:
     return ranks
 
 
+def _metric_ranks(m: np.ndarray) -> np.ndarray:
+    """Average ranks of the metric, values within ``TIE_SPREAD`` of its finite spread tied."""
+    finite = m[np.isfinite(m)]
+    spread = float(finite.max() - finite.min()) if finite.size else 0.0
+    return _ranks(m, TIE_SPREAD * spread)
+
+
 def rank_correlations(values: np.ndarray, metric: np.ndarray) -> np.ndarray:
     """Spearman's rho of ``metric`` (n,) with each column of ``values`` (n, d); 0 where a
     column or the metric is constant."""
@@ -48,7 +63,7 @@ def rank_correlations(values: np.ndarray, metric: np.ndarray) -> np.ndarray:
     out = np.zeros(values.shape[1])
     if keep.sum() < 3:
         return out
-    rm = _ranks(metric[keep])
+    rm = _metric_ranks(metric[keep])
     rm = rm - rm.mean()
     for j in range(values.shape[1]):
         rv = _ranks(values[keep, j])
@@ -65,7 +80,7 @@ def first_order_indices(values: np.ndarray, metric: np.ndarray) -> np.ndarray:
     out = np.zeros(values.shape[1])
     if n < 8:
         return out
-    y = _ranks(metric[keep])
+    y = _metric_ranks(metric[keep])
     var = y.var()
     if var == 0:
         return out
