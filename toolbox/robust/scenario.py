@@ -220,7 +220,7 @@ def step_metrics_batch(series: np.ndarray, signals: tuple[str, ...],
         sse = np.maximum(sse, np.abs(y[:, -1] - target))
         nonzero = target != 0
         sign = np.where(target < 0, -1.0, 1.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # diverged robots
             peak = np.nanmax(sign[:, None] * y, axis=1)
             over = 100 * np.maximum(0.0, (peak - np.abs(target)) / np.abs(target))
         overshoot = np.where(nonzero, np.maximum(overshoot, over), overshoot)
