@@ -130,6 +130,11 @@ RULES = [
      "control.mpc.substeps = 2 makes prediction steps of 0.025 s (period / substeps), beyond "
      "the stability limit of RK4 for this robot (speed time constant mass / lin_friction = "
      "0.00125 s: steps of at most 0.00347 s): use at least 15 substeps or a shorter period"),
+    ("a limit-excess requirement with no limit to judge",
+     _edit(ACK_POLAR, "[requirements.scenario]\n",
+           "[requirements.scenario]\nlimit_excess_max_pct = 2.0\n"),
+     "requirements.scenario.limit_excess_max_pct needs a limit to judge, and the polar_pid "
+     "controller this design runs is bound by none (declare them in [control.limits])"),
     ("an MPC period off the grid",
      _edit(ACK_MPC, "period = 0.05 ", "period = 0.0505 "),
      "control.mpc.period must be a whole multiple of simulation.dt = 0.001 s, got 0.0505"),
@@ -175,7 +180,8 @@ def test_the_rules_are_registered_in_one_place():
     from toolbox.design import rules
 
     names = [r.__name__ for r in rules.RULES]
-    assert {"steering_within_the_stop", "run_fits", "mpc_fits"} <= set(names)
+    assert {"steering_within_the_stop", "run_fits", "mpc_fits", "limits_bind_both_controllers",
+            "limit_excess_needs_limits"} <= set(names)
     assert len(names) == len(set(names))
 
 
