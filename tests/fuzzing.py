@@ -389,7 +389,9 @@ LINE = re.compile(r"^toolbox (simulate|check|compare|design|report): "
                   r"(error|warning|note|internal error): ")
 FOREIGN = re.compile(r"CasADi|casadi|Ipopt|IPOPT|EXIT:|WARNING|Warning:|Traceback|"
                      r"RuntimeWarning|hpipm|HPIPM|daqp|DAQP|^Function \w+ \(0x")
-EXPECTED_CODES = {"simulate": (0, 2), "check": (0, 1, 2), "compare": (0, 2)}
+# simulate exits 1 for a run that diverged or went non-finite: its summary must say so
+EXPECTED_CODES = {"simulate": (0, 1, 2), "check": (0, 1, 2), "compare": (0, 2)}
+STOPPED = re.compile(r"^\s*status\s+(diverged|non_finite)\s*$", re.M)
 
 
 def run_command(name: str, argv: list[str], outputs: list[Path], folder: Path) -> dict:
@@ -421,6 +423,8 @@ def run_command(name: str, argv: list[str], outputs: list[Path], folder: Path) -
         problems.append(f"{name}: internal error: {err[-500:]}")
     elif code not in EXPECTED_CODES[name]:
         problems.append(f"{name}: exit status {code}")
+    elif name == "simulate" and code == 1 and not STOPPED.search(box["out"]):
+        problems.append(f"{name}: exit 1 but the summary does not say the run stopped")
     errors = [ln for ln in lines if ": error: " in ln]
     if code == 2 and len(errors) != 1:
         problems.append(f"{name}: exit 2 with {len(errors)} error lines: {lines[:3]}")

@@ -4,6 +4,8 @@ accepted ones through simulate, check and compare. The long run (10,000 files) i
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import fuzzing
 from hypothesis import HealthCheck, given, settings
 
@@ -42,3 +44,27 @@ def test_the_writer_round_trips_the_shipped_designs():
 
     for name, doc in fuzzing.DOCS.items():
         assert tomllib.loads(fuzzing.dumps(doc)) == doc, name
+
+
+def test_long_run_regression_heavy_jackal_compare(tmp_path, capsys):
+    """The long fuzz run's one crash: the Jackal preset with 100x its mass, 20 s: the MPC's
+    local 2x2 loop has an open-loop integrator, the disk margin's grid reached 1.5e-16 rad/s,
+    and inverting I + L there raised LinAlgError (exit 3). Now exit 0 and a finite 2x2 disk
+    margin equal to the 30 s run's."""
+    import json
+    import re
+
+    from toolbox.cli import main
+
+    text = (Path(__file__).resolve().parent.parent / "designs" / "robots"
+            / "clearpath_jackal.toml").read_text()
+    mass = float(re.search(r"^mass = ([0-9.]+)", text, re.M).group(1))
+    text = re.sub(r"^mass = [0-9.]+", f"mass = {mass * 100!r}", text, count=1, flags=re.M)
+    text = re.sub(r"^duration = 30.0", "duration = 20.0", text, count=1, flags=re.M)
+    path = tmp_path / "jackal_heavy.toml"
+    path.write_text(text)
+    out = tmp_path / "c.json"
+    assert main(["compare", str(path), "--json", str(out)]) == 0
+    capsys.readouterr()
+    disk = json.loads(out.read_text())["local_margins"]["mpc"]["both (2x2 disk margin)"]
+    assert 0 < disk["disk_margin"] < 2

@@ -391,3 +391,34 @@ def test_a_realisation_is_factored_once_and_answers_as_a_fresh_one(seed_designs)
     assert other is not first
     omega = np.geomspace(1e-2, 0.9 * np.pi / ss.dt, 50)
     assert np.array_equal(first.matrix(omega), other.matrix(omega))
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.05])
+def test_mimo_disk_margin_equals_a_brute_force_inversion_of_i_plus_l(dt):
+    """The 2x2 disk margin, evaluated on the closed loop's own realisation of S - I/2, against
+    inverting I + L point by point on a dense grid away from the open-loop poles (where that
+    inversion is accurate): random stable loops, each with an integrator. The grid search of
+    the brute force can only see a smaller peak: alpha <= brute force, and within 1e-3."""
+    from toolbox.analysis.margins import mimo_disk_margin, mu2
+
+    rng = np.random.default_rng(7)
+    seen = 0
+    while seen < 12:
+        n = 3
+        poles = np.array([0.0, -rng.uniform(0.1, 10), -rng.uniform(0.1, 10)])
+        a = np.diag(np.exp(poles * dt) if dt else poles)
+        b, c = rng.normal(size=(n, 2)), rng.normal(size=(2, n))
+        ss = StateSpaceData(a, b, c, np.zeros((2, 2)), dt)
+        cl = np.linalg.eigvals(a - b @ c)
+        if (np.max(np.abs(cl)) >= 0.98) if dt else (np.max(cl.real) >= -0.05):
+            continue
+        seen += 1
+        alpha, _ = mimo_disk_margin(ss)
+        top = math.pi / dt if dt else 1e3
+        w = np.geomspace(1e-3, top, 40001)
+        from toolbox.analysis.freqresp import FrequencyResponse
+
+        lw = FrequencyResponse(ss).matrix(w)
+        eye = np.eye(2)
+        brute = 1 / mu2(np.linalg.inv(eye[None] + lw) - 0.5 * eye[None]).max()
+        assert alpha <= brute * (1 + 1e-9) and brute - alpha <= 1e-3 * brute, (alpha, brute)

@@ -434,17 +434,23 @@ def mimo_disk_margin(ss: StateSpaceData, omega: np.ndarray | None = None) -> tup
     w = frequency_grid(ss, per_decade=100) if omega is None else np.asarray(omega, float)
     if ss.is_discrete:
         w = w[(w > 0) & (w <= math.pi / ss.dt)]
-    fr = FrequencyResponse(ss)
-    lw = fr.matrix(w)
-    eye = np.eye(lw.shape[1])
-    m = np.linalg.inv(eye[None] + lw) - 0.5 * eye[None]
-    mus = mu2(m)
+    # S - I/2 from the closed loop's own realisation, not by inverting I + L point by point:
+    # near an open-loop pole (an integrator, at the grid's 1e-16 rad/s) I + L is huge and
+    # rank-deficient in its leading term, and its inverse rounds to a singular matrix
+    eye = np.eye(ss.c.shape[0])
+    try:
+        e = np.linalg.inv(eye + ss.d)
+    except np.linalg.LinAlgError:
+        return 0.0, 0.0  # I + D singular: the loop is ill-posed, no margin at all
+    s_half = StateSpaceData(ss.a - ss.b @ e @ ss.c, ss.b @ e, -e @ ss.c, e - 0.5 * eye, ss.dt)
+    fr = FrequencyResponse(s_half)
+    with np.errstate(all="ignore"):
+        mus = np.nan_to_num(mu2(fr.matrix(w)), nan=0.0)
     k = int(np.argmax(mus))
     lo, hi = w[max(k - 1, 0)], w[min(k + 1, len(w) - 1)]
 
     def neg_mu(x: float) -> float:
-        mk = np.linalg.inv(eye + fr.matrix(np.array([x]))[0]) - 0.5 * eye
-        return -float(mu2(mk))
+        return -float(mu2(fr.matrix(np.array([x]))[0]))
 
     best_w, best = w[k], mus[k]
     if hi > lo:
