@@ -135,22 +135,31 @@ def ackermann_speed_discrete(true: AckermannParams, dt: float, integrator: str,
 def delayed(plant: DiscretePlant, steps: int) -> DiscretePlant:
     """The plant behind a compute delay of ``steps`` control periods, as the simulator applies
     it (``sim/closedloop.py``): the command computed at step k acts during step k + steps.
-
-    State (x, q_1 .. q_steps) with q_j the command computed j periods ago:
-    x+ = a x + b q_steps, q_1+ = u, q_j+ = q_{j-1}; y = c x. No cancellation: the delay's
-    poles at z = 0 stay in the loop (they are the buffer the controller really has).
-    """
+    No cancellation: the delay's poles at z = 0 stay in the loop (they are the buffer the
+    controller really has)."""
     if steps < 0:
         raise ValueError(f"a compute delay must be >= 0 periods, got {steps}")
     if steps == 0:
         return plant
-    n, m = plant.a.shape[0], plant.b.shape[1]
-    nq = steps * m
-    a = np.zeros((n + nq, n + nq))
-    a[:n, :n] = plant.a
-    a[:n, n + nq - m:] = plant.b
-    a[n + m:, n:n + nq - m] = np.eye(nq - m)
-    b = np.zeros((n + nq, m))
-    b[n:n + m] = np.eye(m)
-    c = np.hstack([plant.c, np.zeros((plant.c.shape[0], nq))])
+    a, b, c = delay_realisation(plant.a, plant.b, plant.c, steps)
     return DiscretePlant(a, b, c, plant.dt, plant.inputs, plant.outputs)
+
+
+def delay_realisation(a: np.ndarray, b: np.ndarray, c: np.ndarray, steps: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(a, b, c) of a discrete plant (any leading batch axes: (..., n, n), (..., n, m),
+    (..., p, n)) behind ``steps`` >= 1 periods of delay on its inputs.
+
+    State (x, q_1 .. q_steps) with q_j the command computed j periods ago:
+    x+ = a x + b q_steps, q_1+ = u, q_j+ = q_{j-1}; y = c x.
+    """
+    lead, n, m = a.shape[:-2], a.shape[-1], b.shape[-1]
+    nq = steps * m
+    ad = np.zeros((*lead, n + nq, n + nq))
+    ad[..., :n, :n] = a
+    ad[..., :n, n + nq - m:] = b
+    ad[..., n + m:, n:n + nq - m] = np.eye(nq - m)
+    bd = np.zeros((*lead, n + nq, m))
+    bd[..., n:n + m, :] = np.eye(m)
+    cd = np.concatenate([c, np.zeros((*lead, c.shape[-2], nq))], axis=-1)
+    return ad, bd, cd

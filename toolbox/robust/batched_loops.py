@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from toolbox.analysis.implemented import delay_realisation
 from toolbox.analysis.loops import pid_discrete
 from toolbox.controllers.pid import PIDGains
 
@@ -79,18 +80,7 @@ def _rk4_map(a: np.ndarray, b: np.ndarray, dt: float, substeps: int):
 
 def _delayed(pa, pb, pc, steps: int):
     """Stacked ``implemented.delayed``: the plant behind ``steps`` periods of compute delay."""
-    if steps == 0:
-        return pa, pb, pc
-    n, na, m = pb.shape
-    nq = steps * m
-    a = np.zeros((n, na + nq, na + nq))
-    a[:, :na, :na] = pa
-    a[:, :na, na + nq - m:] = pb
-    a[:, na + m:, na:na + nq - m] = np.eye(nq - m)
-    b = np.zeros((n, na + nq, m))
-    b[:, na:na + m] = np.eye(m)
-    c = np.concatenate([pc, np.zeros((n, pc.shape[1], nq))], axis=2)
-    return a, b, c
+    return (pa, pb, pc) if steps == 0 else delay_realisation(pa, pb, pc, steps)
 
 
 def _series_discrete(pa, pb, pc, g: PIDGains, dt: float, delay_steps: int = 0) -> LoopStack:
