@@ -330,7 +330,7 @@ def _worst(views: tuple[MarginSet, MarginSet]) -> MarginSet:
 
 def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
     """Gains inside the multivariable disk, independently per loop, must keep it stable."""
-    from toolbox.analysis.margins import disk_gain_interval, is_stable
+    from toolbox.analysis.margins import is_stable
     from toolbox.analysis.stability import unstable_of
 
     items = []
@@ -339,13 +339,9 @@ def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
         return SelfCheck((CheckItem("closed loop", True, "unstable (poles " + ", ".join(
             f"{p:.6g}" for p in bad) + "): margins not self-checked"),))
     if math.isfinite(alpha) and alpha < 2:
-        from toolbox.analysis.selfcheck import inside_gains
+        from toolbox.analysis.selfcheck import disk_probe_gains
 
-        g_lo, g_hi = inside_gains(*disk_gain_interval(alpha))
-        # within 1e-3..1e3, as the one-loop disk check: a disk margin near 2 spans gains of
-        # 1e-8..1e8, where the closed loop's eigenvalues lose the digits that tell its sign
-        # (a stable continuous loop read UNSTABLE at 2e8)
-        g_lo, g_hi = max(g_lo, 1e-3), min(g_hi, 1e3)
+        g_lo, g_hi = disk_probe_gains(alpha)  # the one-loop check's gains, per loop
         corners = [(f1, f2) for f1 in (g_lo, g_hi) for f2 in (g_lo, g_hi)]
         ok = True
         for f1, f2 in corners:

@@ -366,16 +366,22 @@ def _stable_or_unresolved(a: np.ndarray, discrete: bool) -> bool:
     return discrete and bool(np.all(np.abs(bad - 1) < RESOLVED_OMEGA_DT))
 
 
-def _disk_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
-    alpha = m.disk_margin
+def disk_probe_gains(alpha: float) -> tuple[float, float]:
+    """The two real gains a pole check of disk margin ``alpha`` tries: 99 % of the way to the
+    ends of its gain interval, within 1e-3..1e3. Closer to 0 the loop is the open loop, whose
+    integrator a gain of 1e-6 leaves within rounding of z = 1 (marginal, not a disk margin's
+    business); beyond 1e3 (a margin near 2) the closed loop's eigenvalues lose the digits
+    that tell their sign (a stable continuous loop read UNSTABLE at 2e8)."""
     if not math.isfinite(alpha) or alpha >= 2 * (1 - 1e-9):
         g_min, g_max = max((1 - alpha / 2) / (1 + alpha / 2), 0.0), 10.0
     else:
         g_min, g_max = disk_gain_interval(alpha)
-    # within 1e-3..1e3: closer to 0 the loop is the open loop, whose integrator a gain of
-    # 1e-6 leaves within rounding of z = 1 (marginal, not a disk margin's business)
     lo, hi = inside_gains(max(g_min, 1e-300), g_max)
-    gains = (max(lo, 1e-3), min(hi, 1e3))
+    return max(lo, 1e-3), min(hi, 1e3)
+
+
+def _disk_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
+    gains = disk_probe_gains(m.disk_margin)
     ok = all(_stable_or_unresolved(_scaled(ss, g).closed_loop_a(), ss.is_discrete)
              for g in gains)
     return [CheckItem("disk margin (poles)", ok,
