@@ -95,6 +95,20 @@ class CondensedQp:
         return p, period, weights, terminal, u_lo, u_hi, x_lo, x_hi, band
 
     @cached_property
+    def residuals(self) -> ca.Function:
+        """(w, ref, theta) -> r: ``Ocp.residuals`` with the weights and the period taken from
+        ``theta``, one SX function for the condensing and the line search's merit (a call
+        with SX arguments inlines the same operations)."""
+        ocp = self.ocp
+        w = ca.SX.sym("w", ocp.nw)
+        ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+        theta = ca.SX.sym("theta", len(self.theta()))
+        _, period, weights, terminal = self._symbols(theta)[:4]
+        return ca.Function("mpc_residuals", [w, ref, theta],
+                           [ocp.residuals(w, ref, weights, terminal, period)],
+                           ["w", "ref", "theta"], ["r"])
+
+    @cached_property
     def data(self) -> ca.Function:
         """One SX function: the model's linearisation at every stage, then the condensing
         (``_condense``), inlined. (Mapping the stage function instead, a loop in C, compiled
@@ -129,10 +143,10 @@ class CondensedQp:
         a_in = ca.SX.sym("a", nx * nx * n_stage)
         b_in = ca.SX.sym("b", nx * nu * n_stage)
         f_in = ca.SX.sym("f", nx * n_stage)
-        _, period, weights, terminal, u_lo, u_hi, x_lo, x_hi, band = self._symbols(theta)
+        u_lo, u_hi, x_lo, x_hi, band = self._symbols(theta)[4:]
         w0 = ca.vertcat(x0, w[nx:])
         wl = ca.SX.sym("wl", ocp.nw)
-        r_sym = ocp.residuals(wl, ref, weights, terminal, period)
+        r_sym = self.residuals(wl, ref, theta)
         jac_sym = ca.jacobian(r_sym, wl)
         _check_stage_separable(ocp, jac_sym.sparsity())
         jtj = ca.Function("jtj", [wl, ref, theta], [ca.mtimes(jac_sym.T, jac_sym),
@@ -211,7 +225,7 @@ class CondensedQp:
         u = ca.SX.sym("u", self.ocp.nu)
         p = ca.SX.sym("p", len(self.ocp.param_vector()))
         period = ca.SX.sym("period")
-        f = self.ocp.model_step(x, u, p, period)
+        f = self.ocp.model(x, u, p, period)
         return ca.Function("model", [x, u, p, period],
                            [ca.jacobian(f, x), ca.jacobian(f, u), f])
 

@@ -39,34 +39,56 @@ class LineSearch:
     after the full one); ``step`` composes them."""
 
     ocp: Ocp
+    condensed: CondensedQp | None = None  # theta's layout and the residuals; shared if given
 
-    def _merits(self, alphas: tuple[float, ...], base: bool = True):
+    @cached_property
+    def _condensed(self) -> CondensedQp:
+        return CondensedQp(self.ocp) if self.condensed is None else self.condensed
+
+    @cached_property
+    def merit(self) -> ca.Function:
+        """(w, x0, ref, du, alpha, theta) -> (w_alpha, phi): the rollout of the inputs
+        u + alpha du from x0 and its merit, built once; the step lengths call it with alpha
+        a number (CasADi inlines it and folds the constant as building it again with that
+        number would: alpha = 1 drops the product, alpha = 0 the whole step)."""
         ocp = self.ocp
-        cq = CondensedQp(ocp)
+        cq = self._condensed
         n, nx, nu = ocp.horizon, ocp.nx, ocp.nu
         w = ca.SX.sym("w", ocp.nw)
         x0 = ca.SX.sym("x0", nx)
         ref = ca.SX.sym("ref", NREF * (n + 1))
         du = ca.SX.sym("du", n * nu)
+        alpha = ca.SX.sym("alpha")
         theta = ca.SX.sym("theta", len(cq.theta()))
-        p, period, weights, terminal, _, _, x_lo, x_hi, band = cq._symbols(theta)
-        us = [w[ocp.u_index(k)] for k in range(n)]
+        p, period, _, _, _, _, x_lo, x_hi, band = cq._symbols(theta)
+        model = ocp.model
+        parts, excess = [x0], 0
+        x = x0
+        for k in range(n):
+            u = w[ocp.u_index(k)] + alpha * du[k * nu:(k + 1) * nu]
+            if ocp.ng:
+                travel = u[1] - x[4]
+                excess += ca.fmax(0, travel - band) + ca.fmax(0, -travel - band)
+            x = model(x, u, p, period)
+            parts += [u, x]
+            for which, comp in enumerate(cq.bounded_states):
+                excess += ca.fmax(0, x[comp] - x_hi[which]) + ca.fmax(0, x_lo[which] - x[comp])
+        wa = ca.vertcat(*parts)
+        r = cq.residuals(wa, ref, theta)
+        return ca.Function("rti_merit", [w, x0, ref, du, alpha, theta],
+                           [wa, 0.5 * ca.sumsqr(r) + PENALTY * excess],
+                           ["w", "x0", "ref", "du", "alpha", "theta"], ["w_alpha", "phi"])
+
+    def _merits(self, alphas: tuple[float, ...], base: bool = True):
+        ocp = self.ocp
+        w = ca.SX.sym("w", ocp.nw)
+        x0 = ca.SX.sym("x0", ocp.nx)
+        ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+        du = ca.SX.sym("du", ocp.horizon * ocp.nu)
+        theta = ca.SX.sym("theta", self.merit.size1_in(5))
 
         def merit(alpha: float):
-            parts, excess = [x0], 0
-            x = x0
-            for k in range(n):
-                u = us[k] + alpha * du[k * nu:(k + 1) * nu]
-                if ocp.ng:
-                    travel = u[1] - x[4]
-                    excess += ca.fmax(0, travel - band) + ca.fmax(0, -travel - band)
-                x = ocp.model_step(x, u, p, period)
-                parts += [u, x]
-                for which, comp in enumerate(cq.bounded_states):
-                    excess += ca.fmax(0, x[comp] - x_hi[which]) + ca.fmax(0, x_lo[which] - x[comp])
-            wa = ca.vertcat(*parts)
-            r = ocp.residuals(wa, ref, weights, terminal, period)
-            return wa, 0.5 * ca.sumsqr(r) + PENALTY * excess
+            return tuple(self.merit(w, x0, ref, du, alpha, theta))
 
         if not base:  # given: the full step's function computed it
             phi_base = ca.SX.sym("phi_base")

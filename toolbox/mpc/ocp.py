@@ -135,6 +135,21 @@ class Ocp:
         x_next = self.model_step(x, u, self.param_vector(), self.settings.period)
         return ca.Function("mpc_step", [x, u], [x_next], ["x", "u"], ["x_next"])
 
+    @cached_property
+    def model(self) -> ca.Function:
+        """M(x, u, p, period) -> x_next: ``model_step`` for any parameters and period [s], as
+        one SX function. Called with SX arguments it inlines the very operations that
+        ``model_step`` would build (CasADi replays them in C++, the same simplifications
+        on the way), at a small fraction of the cost of building them again in Python:
+        the line search's rollouts call it N times per step length."""
+        x = ca.SX.sym("x", self.nx)
+        u = ca.SX.sym("u", self.nu)
+        p = ca.SX.sym("p", len(self.param_vector()))
+        period = ca.SX.sym("period")
+        return ca.Function("mpc_model", [x, u, p, period],
+                           [self.model_step(x, u, p, period)],
+                           ["x", "u", "p", "period"], ["x_next"])
+
     def param_vector(self) -> np.ndarray:
         """The nominal parameter vector of the robot's dynamics."""
         if self.kind == "ackermann":

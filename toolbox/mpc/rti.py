@@ -83,9 +83,11 @@ class RtiSolver:
                  ) -> None:
         self.ocp = ocp
         n = ocp.horizon
-        ls = _LineSearchParts(ocp, jit, jit_required) if line_search else None
-        # one condensing for the announcement and the step (building it costs ~0.2 s)
-        cq = CondensedQp(ocp) if qp_solver == "daqp" else None
+        # one CondensedQp for the announcement, the step and the line search (its theta
+        # layout and residuals), so that each of its functions is built once
+        shared = CondensedQp(ocp)
+        ls = _LineSearchParts(ocp, jit, jit_required, shared) if line_search else None
+        cq = shared if qp_solver == "daqp" else None
         if jit:
             announce_first_build(_jit_functions(ocp, qp_solver, ls, cq))
         if ls is not None:
@@ -156,8 +158,9 @@ class RtiSolver:
 class _LineSearchParts:
     """The line search's two SX functions, compiled under ``jit``, and their MX composition."""
 
-    def __init__(self, ocp: Ocp, jit: bool, required: bool) -> None:
-        self.search = LineSearch(ocp)
+    def __init__(self, ocp: Ocp, jit: bool, required: bool,
+                 condensed: CondensedQp | None = None) -> None:
+        self.search = LineSearch(ocp, condensed)
         self.jit = jit
         self.required = required
         self.full: ca.Function | None = None
