@@ -164,12 +164,15 @@ class CondensedQp:
         a_m = [ca.reshape(a_in[k * nx * nx:(k + 1) * nx * nx], nx, nx) for k in range(n_stage)]
         b_m = [ca.reshape(b_in[k * nx * nu:(k + 1) * nx * nu], nx, nu) for k in range(n_stage)]
         c_v = [f_in[k * nx:(k + 1) * nx] - xs[k + 1] for k in range(n_stage)]
-        # forward: G_kj (j < k) and t_k
-        g_blk: list[list] = [[] for _ in range(n_stage + 1)]
+        # forward: G_kj (j < k) side by side in g_row[k] = [G_k0, ..., G_k,k-1] (nx x k nu)
+        # and t_k. One product A_k [G_k0, ..., t_k] per stage instead of one per block: a
+        # product is computed column by column, so the operations are the same
+        g_row = [ca.SX(nx, 0)]
         t = [ca.SX.zeros(nx, 1)]
         for k in range(n_stage):
-            g_blk[k + 1] = [ca.mtimes(a_m[k], g_kj) for g_kj in g_blk[k]] + [b_m[k]]
-            t.append(ca.mtimes(a_m[k], t[k]) + c_v[k])
+            prod = ca.mtimes(a_m[k], ca.horzcat(g_row[k], t[k]))
+            g_row.append(ca.horzcat(prod[:, :k * nu], b_m[k]))
+            t.append(prod[:, k * nu:] + c_v[k])
         # backward: P_k and l_k
         p_m: list = [None] * (n_stage + 1)
         lam: list = [None] * (n_stage + 1)
@@ -183,18 +186,19 @@ class CondensedQp:
         for i in range(n_stage):
             bp = ca.mtimes(b_m[i].T, p_m[i + 1])
             blocks[i][i] = r_blk[i] + ca.mtimes(bp, b_m[i])
-            for j in range(i):
-                h_ij = ca.mtimes(bp, g_blk[i + 1][j]) + ca.mtimes(s_blk[i], g_blk[i][j])
-                blocks[i][j] = h_ij
-                blocks[j][i] = h_ij.T
+            if i:  # [H_i0, ..., H_i,i-1], the products side by side (column by column)
+                row = ca.mtimes(bp, g_row[i + 1][:, :i * nu]) + ca.mtimes(s_blk[i], g_row[i])
+                for j in range(i):
+                    h_ij = row[:, j * nu:(j + 1) * nu]
+                    blocks[i][j] = h_ij
+                    blocks[j][i] = h_ij.T
             grads.append(sv[i] + ca.mtimes(s_blk[i], t[i]) + ca.mtimes(b_m[i].T, lam[i + 1]))
         h = ca.densify(ca.blockcat(blocks) + REGULARIZATION * ca.SX.eye(self.n))
         g = ca.vertcat(*grads)
         # general rows, dense in du: finite state bounds, steering-rate rows
         rows, lo, hi = [], [], []
         for k, comp, _, _ in self.state_rows:
-            coeff = [g_blk[k][j][comp, :] for j in range(k)]
-            coeff += [ca.SX.zeros(1, nu) for _ in range(k, n_stage)]
+            coeff = [g_row[k][comp, :]] + [ca.SX.zeros(1, nu) for _ in range(k, n_stage)]
             rows.append(ca.horzcat(*coeff))
             value = xs[k][comp] + t[k][comp]
             which = self.bounded_states.index(comp)
@@ -202,8 +206,7 @@ class CondensedQp:
             hi.append(x_hi[which] - value)
         if ocp.ng:
             for k in range(n_stage):  # du_k[1] - dx_k[4], dx_k = sum_j G_kj du_j + t_k
-                coeff = [-g_blk[k][j][4, :] for j in range(k)]
-                coeff.append(ca.SX(ca.DM([[0.0, 1.0]])))
+                coeff = [-g_row[k][4, :], ca.SX(ca.DM([[0.0, 1.0]]))]
                 coeff += [ca.SX.zeros(1, nu) for _ in range(k + 1, n_stage)]
                 rows.append(ca.horzcat(*coeff))
                 value = us[k][1] - xs[k][4] - t[k][4]
