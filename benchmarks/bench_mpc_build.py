@@ -1,0 +1,108 @@
+"""Benchmark: building the MPC's solver (``make_solver``: QP data, line search, QP solver, the
+compiled twins loaded from the disk cache) against the op-by-op construction as baseline.
+
+One command:  python benchmarks/bench_mpc_build.py  [--repeat R] [designs...]
+
+The baseline is the construction that ``tests/mpc_reference_build.py`` keeps (the line
+search's rollout rebuilt in Python for every step length, the residuals rebuilt for every use,
+one product per block of the condensing) put in place of the toolbox's for the same run; the
+rest of the solver's construction is shared. Both build functions that serialise identically
+(tests/test_mpc_construction.py), so both load the same compiled files: the first round, which
+may compile them, is not timed. Rounds interleave the two (a load that comes and goes hits
+both alike); printed: median and fastest wall time of each, the ratio of the medians, and the
+machine's load average (the machines are shared: compare ratios, not absolute times).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import importlib.util
+import os
+import statistics
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DESIGNS = ("designs/compare/f1tenth_point.toml", "designs/compare/turtlebot3_point.toml",
+           "designs/compare/ackermann_polar.toml", "designs/compare/diffdrive_point.toml")
+
+
+def _reference_module():
+    spec = importlib.util.spec_from_file_location(
+        "mpc_reference_build", ROOT / "tests" / "mpc_reference_build.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextlib.contextmanager
+def op_by_op() -> Iterator[None]:
+    """The toolbox's line search and condensed QP data built the op-by-op way meanwhile."""
+    from toolbox.mpc.condense import CondensedQp
+    from toolbox.mpc.linesearch import LineSearch
+
+    ref = _reference_module()
+    saved = {(cls, name): cls.__dict__[name] for cls, name in
+             ((LineSearch, "full"), (LineSearch, "shorter"), (CondensedQp, "data"))}
+    # cached per instance, as the toolbox's own (the solver reads the QP data twice)
+    for cls, name, build in ((LineSearch, "full", ref.line_search_full),
+                             (LineSearch, "shorter", ref.line_search_shorter),
+                             (CondensedQp, "data", ref.condensed_data)):
+        attr = functools.cached_property(lambda s, build=build: build(s.ocp))
+        attr.__set_name__(cls, name)
+        setattr(cls, name, attr)
+    try:
+        yield
+    finally:
+        for (cls, name), attr in saved.items():
+            setattr(cls, name, attr)
+
+
+def build_time(ocp, baseline: bool) -> float:
+    """Wall time [s] of ``make_solver`` on a fresh copy of ``ocp`` (nothing built yet)."""
+    from toolbox.mpc.ocp import Ocp
+    from toolbox.mpc.rti import make_solver
+
+    fresh = Ocp(ocp.nominal, ocp.settings)
+    with op_by_op() if baseline else contextlib.nullcontext():
+        start = time.perf_counter()
+        make_solver(fresh)
+        return time.perf_counter() - start
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("designs", nargs="*", default=list(DESIGNS))
+    parser.add_argument("--repeat", type=int, default=5, metavar="R")
+    args = parser.parse_args(argv)
+    from toolbox.design import load_design
+    from toolbox.mpc.run import mpc_controller
+
+    load_before = os.getloadavg()
+    print(f"{'design':42s} {'set-up':16s} {'new ms':>8s} {'(min)':>7s} {'op-by-op ms':>12s} "
+          f"{'(min)':>7s} {'ratio':>6s}")
+    for path in args.designs:
+        controller = mpc_controller(load_design(ROOT / path))  # compiles if not cached
+        ocp = controller.ocp
+        build_time(ocp, True)  # untimed: the baseline's first build
+        new, old = [], []
+        for _ in range(max(1, args.repeat)):
+            new.append(build_time(ocp, False))
+            old.append(build_time(ocp, True))
+        s = ocp.settings
+        setup = (f"{s.resolved_qp_solver()}{'+jit' if s.resolved_jit() else ''}"
+                 f"{'+ls' if s.line_search else ''}")
+        med_new, med_old = statistics.median(new), statistics.median(old)
+        print(f"{path:42s} {setup:16s} {1e3 * med_new:8.0f} {1e3 * min(new):7.0f} "
+              f"{1e3 * med_old:12.0f} {1e3 * min(old):7.0f} {med_old / med_new:6.2f}")
+    print(f"ratio: op-by-op median / new median. machine: {os.cpu_count()} cores, load average "
+          f"{load_before[0]:.2f} before and {os.getloadavg()[0]:.2f} after (1 min)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
