@@ -3,16 +3,87 @@ that ``toolbox/mpc`` used before its one-period model, rollout merit and residua
 functions inlined per stage and per step length, and before its condensing multiplied a
 stage's blocks side by side. Kept here as the oracle of ``test_mpc_construction.py``: the
 rollout rebuilt for every step length with ``Ocp.model_step`` called on expressions, the
-residuals rebuilt for every use, one product per block of the condensing.
+residuals rebuilt for every use, one residual at a time, one product per block of the
+condensing.
 """
 
 from __future__ import annotations
+
+import math
 
 import casadi as ca
 
 from toolbox.mpc.condense import CondensedQp, _check_stage_separable
 from toolbox.mpc.linesearch import ALPHAS, PENALTY
 from toolbox.mpc.ocp import NREF, REGULARIZATION, Ocp
+
+
+def _r(weight, error):
+    if isinstance(weight, ca.SX | ca.MX):
+        return ca.sqrt(2.0 * weight) * error
+    return math.sqrt(2.0 * weight) * error
+
+
+def residuals(ocp: Ocp, w, ref, weights=None, terminal=None, period=None):
+    """``Ocp.residuals`` one residual at a time."""
+    s = ocp.settings
+    wt = s.weights if weights is None else weights
+    term = s.terminal if terminal is None else terminal
+    period = s.period if period is None else period
+    xs = [w[ocp.x_index(k)] for k in range(ocp.horizon + 1)]
+    us = [w[ocp.u_index(k)] for k in range(ocp.horizon)]
+    parts = []
+    for k in range(ocp.horizon + 1):
+        x = xs[k]
+        xr, yr, vr = ref[NREF * k], ref[NREF * k + 1], ref[NREF * k + 2]
+        last = k == ocp.horizon
+        wp = term.position if last else wt.position
+        wv = term.speed if last else wt.speed
+        parts += [_r(wp, x[0] - xr), _r(wp, x[1] - yr), _r(wv, x[3] - vr)]
+        if ocp.kind == "diffdrive":
+            parts.append(_r(term.omega if last else wt.omega, x[4]))
+        if last:
+            break
+        u = us[k]
+        parts += [_r(wt.torque, u[0])]
+        if ocp.kind == "diffdrive":
+            parts.append(_r(wt.torque, u[1]))
+        else:
+            parts.append(_r(wt.steering, u[1]))
+            if ocp.has_previous_steering:
+                parts.append(_r(wt.steering_rate, (u[1] - x[4]) / period))
+    return ca.vertcat(*parts)
+
+
+def qp_data(ocp: Ocp) -> ca.Function:
+    """``Ocp.qp_data`` (the sparse QP of HPIPM and qrqp) with the residuals above."""
+    w = ca.SX.sym("w", ocp.nw)
+    x0 = ca.SX.sym("x0", ocp.nx)
+    ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+    w0 = ca.vertcat(x0, w[ocp.nx:])
+    wl = ca.SX.sym("wl", ocp.nw)
+    r = residuals(ocp, wl, ref)
+    jac = ca.jacobian(r, wl)
+    hess = ca.mtimes(jac.T, jac) + REGULARIZATION * ca.SX.eye(ocp.nw)
+    grad = ca.mtimes(jac.T, r)
+    c = ocp.constraints(wl)
+    a = ca.jacobian(c, wl)
+    lin = ca.Function("lin", [wl, ref], [hess, grad, a, c])
+    h, g, a_, c_ = lin(w0, ref)
+    c_lo, c_hi = ocp.constraint_bounds()
+    lo, hi = ocp.bounds()
+    lbx = ca.vertcat(ca.DM.zeros(ocp.nx), lo[ocp.nx:] - w0[ocp.nx:])
+    ubx = ca.vertcat(ca.DM.zeros(ocp.nx), hi[ocp.nx:] - w0[ocp.nx:])
+    return ca.Function(
+        "qp_data", [w, x0, ref], [w0, h, g, a_, c_lo - c_, c_hi - c_, lbx, ubx],
+        ["w", "x0", "ref"], ["w0", "h", "g", "a", "lba", "uba", "lbx", "ubx"])
+
+
+def cost(ocp: Ocp) -> ca.Function:
+    """``Ocp.cost`` with the residuals above."""
+    w = ca.SX.sym("w", ocp.nw)
+    ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+    return ca.Function("cost", [w, ref], [0.5 * ca.sumsqr(residuals(ocp, w, ref))])
 
 
 def _merits(ocp: Ocp, alphas: tuple[float, ...], base: bool = True):
@@ -39,7 +110,7 @@ def _merits(ocp: Ocp, alphas: tuple[float, ...], base: bool = True):
             for which, comp in enumerate(cq.bounded_states):
                 excess += ca.fmax(0, x[comp] - x_hi[which]) + ca.fmax(0, x_lo[which] - x[comp])
         wa = ca.vertcat(*parts)
-        r = ocp.residuals(wa, ref, weights, terminal, period)
+        r = residuals(ocp, wa, ref, weights, terminal, period)
         return wa, 0.5 * ca.sumsqr(r) + PENALTY * excess
 
     if not base:
@@ -94,7 +165,7 @@ def _condense(cq: CondensedQp) -> ca.Function:
     _, period, weights, terminal, u_lo, u_hi, x_lo, x_hi, band = cq._symbols(theta)
     w0 = ca.vertcat(x0, w[nx:])
     wl = ca.SX.sym("wl", ocp.nw)
-    r_sym = ocp.residuals(wl, ref, weights, terminal, period)
+    r_sym = residuals(ocp, wl, ref, weights, terminal, period)
     jac_sym = ca.jacobian(r_sym, wl)
     _check_stage_separable(ocp, jac_sym.sparsity())
     jtj = ca.Function("jtj", [wl, ref, theta], [ca.mtimes(jac_sym.T, jac_sym),

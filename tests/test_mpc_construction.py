@@ -5,13 +5,16 @@ construction kept in ``mpc_reference_build.py``, on random robots of both kinds.
 Oracles: the reference functions evaluated at random inputs (1e-13 relative to each output's
 largest entry: the same operations in the same order give equal numbers, the tolerance only
 leaves room for a reordering that CasADi might do) and their serialisations (equal: then the
-compiled C, its disk-cache key and every closed-loop figure are the same as before); the whole
+compiled C, its disk-cache key and every closed-loop figure are the same as before), for the
+functions with the design's numbers as inputs (condensed QP data, line search) and as
+constants (sparse QP data, cost); the whole
 RTI step function (QP data, QP solver, line search) against the same step composed from the
 reference functions, for DAQP and HPIPM, with and without the line search.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -118,6 +121,44 @@ def test_functions_equal_the_op_by_op_construction(seed):
         assert_same(ls.shorter(w, x0, ref, du, theta, phi_base),
                     pairs[1][1](w, x0, ref, du, theta, phi_base))
         assert_same(cq.data(w, x0, ref, theta), pairs[2][1](w, x0, ref, theta))
+
+
+@pytest.mark.parametrize("seed", range(len(CASES)))
+def test_numeric_weight_functions_equal_the_op_by_op_construction(seed):
+    """The sparse QP data (HPIPM, qrqp) and the cost, whose residuals carry the weights as
+    numbers: equal at random inputs and in their serialisations."""
+    ocp = random_ocp(seed, *CASES[seed])
+    rng = np.random.default_rng(400 + seed)
+    new_qp, old_qp = ocp.qp_data, reference.qp_data(ocp)
+    new_cost, old_cost = ocp.cost(), reference.cost(ocp)
+    assert new_qp.serialize() == old_qp.serialize()
+    assert new_cost.serialize() == old_cost.serialize()
+    for _ in range(5):
+        w, x0, ref, _ = random_point(ocp, rng)
+        assert_same(new_qp(w, x0, ref), old_qp(w, x0, ref))
+        assert_same([new_cost(w, ref)], [old_cost(w, ref)])
+
+
+@pytest.mark.parametrize("seed", range(len(CASES)))
+def test_residuals_equal_the_one_at_a_time_residuals(seed):
+    """The residuals with symbolic weights and period (as the condensing and the line search
+    use them) and with a mix of numbers and symbols (the per-residual path)."""
+    ocp = random_ocp(seed, *CASES[seed])
+    cq = CondensedQp(ocp)
+    w = ca.SX.sym("w", ocp.nw)
+    ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+    theta = ca.SX.sym("theta", len(cq.theta()))
+    _, period, weights, terminal = cq._symbols(theta)[:4]
+    mixed = dataclasses.replace(weights, torque=ocp.settings.weights.torque)
+    rng = np.random.default_rng(500 + seed)
+    point = [rng.standard_normal(ocp.nw), rng.standard_normal(NREF * (ocp.horizon + 1)),
+             cq.theta()]
+    for wts in (weights, mixed):
+        new = ca.Function("r", [w, ref, theta], [ocp.residuals(w, ref, wts, terminal, period)])
+        old = ca.Function("r", [w, ref, theta],
+                          [reference.residuals(ocp, w, ref, wts, terminal, period)])
+        assert new.serialize() == old.serialize()
+        assert_same([new(*point)], [old(*point)])
 
 
 @pytest.mark.parametrize("seed", range(len(CASES)))

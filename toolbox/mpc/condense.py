@@ -173,26 +173,30 @@ class CondensedQp:
             prod = ca.mtimes(a_m[k], ca.horzcat(g_row[k], t[k]))
             g_row.append(ca.horzcat(prod[:, :k * nu], b_m[k]))
             t.append(prod[:, k * nu:] + c_v[k])
-        # backward: P_k and l_k
+        # backward: P_k and l_k (A_k' [P_{k+1} A_k, l_{k+1}]: one product, column by column)
         p_m: list = [None] * (n_stage + 1)
         lam: list = [None] * (n_stage + 1)
         p_m[n_stage] = q_blk[n_stage]
         lam[n_stage] = qv[n_stage] + ca.mtimes(q_blk[n_stage], t[n_stage])
         for k in range(n_stage - 1, 0, -1):
-            p_m[k] = q_blk[k] + ca.mtimes(a_m[k].T, ca.mtimes(p_m[k + 1], a_m[k]))
-            lam[k] = qv[k] + ca.mtimes(q_blk[k], t[k]) + ca.mtimes(a_m[k].T, lam[k + 1])
+            at = ca.mtimes(a_m[k].T, ca.horzcat(ca.mtimes(p_m[k + 1], a_m[k]), lam[k + 1]))
+            p_m[k] = q_blk[k] + at[:, :nx]
+            lam[k] = qv[k] + ca.mtimes(q_blk[k], t[k]) + at[:, nx:]
         blocks = [[ca.SX.zeros(nu, nu) for _ in range(n_stage)] for _ in range(n_stage)]
         grads = []
         for i in range(n_stage):
-            bp = ca.mtimes(b_m[i].T, p_m[i + 1])
-            blocks[i][i] = r_blk[i] + ca.mtimes(bp, b_m[i])
-            if i:  # [H_i0, ..., H_i,i-1], the products side by side (column by column)
-                row = ca.mtimes(bp, g_row[i + 1][:, :i * nu]) + ca.mtimes(s_blk[i], g_row[i])
+            # B_i' [P_{i+1}, l_{i+1}]; B_i' P_{i+1} [G_{i+1,0}, ..., B_i]; S_i [G_i0, ..., t_i]
+            bt = ca.mtimes(b_m[i].T, ca.horzcat(p_m[i + 1], lam[i + 1]))
+            pg = ca.mtimes(bt[:, :nx], g_row[i + 1])
+            sg = ca.mtimes(s_blk[i], ca.horzcat(g_row[i], t[i]))
+            blocks[i][i] = r_blk[i] + pg[:, i * nu:]
+            if i:  # [H_i0, ..., H_i,i-1]
+                row = pg[:, :i * nu] + sg[:, :i * nu]
                 for j in range(i):
                     h_ij = row[:, j * nu:(j + 1) * nu]
                     blocks[i][j] = h_ij
                     blocks[j][i] = h_ij.T
-            grads.append(sv[i] + ca.mtimes(s_blk[i], t[i]) + ca.mtimes(b_m[i].T, lam[i + 1]))
+            grads.append(sv[i] + sg[:, i * nu:] + bt[:, nx:])
         h = ca.densify(ca.blockcat(blocks) + REGULARIZATION * ca.SX.eye(self.n))
         g = ca.vertcat(*grads)
         # general rows, dense in du: finite state bounds, steering-rate rows

@@ -232,34 +232,68 @@ class Ocp:
     def residuals(self, w, ref, weights=None, terminal=None, period=None):
         """Least-squares residuals r(w) of the cost (0.5 |r|^2), ``ref`` is (N+1)*3 flat.
         ``weights``, ``terminal`` and ``period`` default to the settings' (symbols may be
-        given instead, see ``model_step``)."""
+        given instead, see ``model_step``). Stage by stage: position x, y and speed errors
+        (differential drive: and omega), then the inputs (Ackermann: and the steering rate
+        (delta - delta_prev) / T when the state carries delta_prev); each residual is
+        sqrt(2 weight) error, so that 0.5 |r|^2 sums weight error^2."""
         s = self.settings
         wt = s.weights if weights is None else weights
         term = s.terminal if terminal is None else terminal
         period = s.period if period is None else period
-        xs, us = self._split(w)
-        parts = []
+        layout = self._residual_layout
+        # the errors as three elementwise operations on gathered entries (each residual's
+        # operations as one by one, a fraction of the Python calls), then put in order
+        groups = [w[list(layout.diff_w)] - ref[list(layout.diff_ref)], w[list(layout.plain)]]
+        if layout.rate_u:
+            groups.append((w[list(layout.rate_u)] - w[list(layout.rate_x)]) / period)
+        errors = ca.vertcat(*groups)[list(layout.order)]
+        values = [getattr(term if last else wt, name) for name, last in layout.weights]
+        if all(isinstance(v, int | float) for v in values):
+            return ca.DM([math.sqrt(2.0 * v) for v in values]) * errors
+        if all(isinstance(v, ca.SX | ca.MX) for v in values):
+            return ca.sqrt(2.0 * ca.vertcat(*values)) * errors
+        return ca.vertcat(*[_r(v, errors[i]) for i, v in enumerate(values)])
+
+    @cached_property
+    def _residual_layout(self) -> _ResidualLayout:
+        """Where each residual's error comes from, and its weight (see ``residuals``)."""
+        diff_w: list[int] = []
+        diff_ref: list[int] = []
+        plain: list[int] = []
+        rate_u: list[int] = []
+        rate_x: list[int] = []
+        tagged: list[tuple[int, int]] = []  # (group, index in the group), residual order
+        weights: list[tuple[str, bool]] = []  # (weight's name, terminal)
+
+        def add(group: list[int], group_id: int, index: int, weight: str, last: bool) -> None:
+            tagged.append((group_id, len(group)))
+            group.append(index)
+            weights.append((weight, last))
+
         for k in range(self.horizon + 1):
-            x = xs[k]
-            xr, yr, vr = ref[NREF * k], ref[NREF * k + 1], ref[NREF * k + 2]
+            xs = self.x_index(k).start
             last = k == self.horizon
-            wp = term.position if last else wt.position
-            wv = term.speed if last else wt.speed
-            parts += [_r(wp, x[0] - xr), _r(wp, x[1] - yr), _r(wv, x[3] - vr)]
+            for comp, ref_comp, name in ((0, 0, "position"), (1, 1, "position"),
+                                         (3, 2, "speed")):
+                diff_ref.append(NREF * k + ref_comp)
+                add(diff_w, 0, xs + comp, name, last)
             if self.kind == "diffdrive":
-                parts.append(_r(term.omega if last else wt.omega, x[4]))
+                add(plain, 1, xs + 4, "omega", last)
             if last:
                 break
-            u = us[k]
-            parts += [_r(wt.torque, u[0])]
+            us = self.u_index(k).start
+            add(plain, 1, us, "torque", False)
             if self.kind == "diffdrive":
-                parts.append(_r(wt.torque, u[1]))
+                add(plain, 1, us + 1, "torque", False)
             else:
-                parts.append(_r(wt.steering, u[1]))
+                add(plain, 1, us + 1, "steering", False)
                 if self.has_previous_steering:
-                    parts.append(_r(wt.steering_rate, (u[1] - x[4]) / period))
-        # 0.5 |r|^2 = sum of w e^2 needs r = sqrt(2 w) e
-        return ca.vertcat(*parts)
+                    rate_x.append(xs + 4)
+                    add(rate_u, 2, us + 1, "steering_rate", False)
+        offsets = (0, len(diff_w), len(diff_w) + len(plain))
+        order = tuple(offsets[g] + i for g, i in tagged)
+        return _ResidualLayout(tuple(diff_w), tuple(diff_ref), tuple(plain), tuple(rate_u),
+                               tuple(rate_x), order, tuple(weights))
 
     def constraints(self, w):
         """Stage-ordered [gap_0, lincon_0, gap_1, ...]: gaps F(x_k, u_k) - x_{k+1} = 0 and
@@ -320,6 +354,21 @@ class Ocp:
         w = ca.SX.sym("w", self.nw)
         ref = ca.SX.sym("ref", NREF * (self.horizon + 1))
         return ca.Function("cost", [w, ref], [0.5 * ca.sumsqr(self.residuals(w, ref))])
+
+
+@dataclass(frozen=True)
+class _ResidualLayout:
+    """Indices into w (and ref) of the residuals' errors by kind: differences w - ref, plain
+    entries of w, steering rates (w[u] - w[x]) / T; ``order`` puts the three kinds, stacked,
+    in the residuals' order; ``weights``: (name of the weight, terminal) per residual."""
+
+    diff_w: tuple[int, ...]
+    diff_ref: tuple[int, ...]
+    plain: tuple[int, ...]
+    rate_u: tuple[int, ...]
+    rate_x: tuple[int, ...]
+    order: tuple[int, ...]
+    weights: tuple[tuple[str, bool], ...]
 
 
 def _r(weight, error):
