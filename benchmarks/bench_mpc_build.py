@@ -4,13 +4,15 @@ compiled twins loaded from the disk cache) against the op-by-op construction as 
 One command:  python benchmarks/bench_mpc_build.py  [--repeat R] [designs...]
 
 The baseline is the construction that ``tests/mpc_reference_build.py`` keeps (the line
-search's rollout rebuilt in Python for every step length, the residuals rebuilt for every use,
-one product per block of the condensing) put in place of the toolbox's for the same run; the
-rest of the solver's construction is shared. Both build functions that serialise identically
-(tests/test_mpc_construction.py), so both load the same compiled files: the first round, which
-may compile them, is not timed. Rounds interleave the two (a load that comes and goes hits
-both alike); printed: median and fastest wall time of each, the ratio of the medians, and the
-machine's load average (the machines are shared: compare ratios, not absolute times).
+search's rollout rebuilt in Python for every step length, the residuals rebuilt one at a
+time, one product per block of the condensing, the disk-cache keys from the serialisations of
+the whole SX functions) put in place of the toolbox's for the same run; the rest of the
+solver's construction is shared. Both compile the same code (tests/test_mpc_construction.py
+compares the serialisations) under different keys: the first build of each, which may compile
+(seconds, once per machine), is not timed. Rounds interleave the two (a load that comes and
+goes hits both alike); printed: median and fastest wall time of each, the ratio of the
+medians, and the machine's load average (the machines are shared: compare ratios, not
+absolute times).
 """
 
 from __future__ import annotations
@@ -46,12 +48,17 @@ def op_by_op() -> Iterator[None]:
     from toolbox.mpc.linesearch import LineSearch
 
     ref = _reference_module()
-    saved = {(cls, name): cls.__dict__[name] for cls, name in
-             ((LineSearch, "full"), (LineSearch, "shorter"), (CondensedQp, "data"))}
-    # cached per instance, as the toolbox's own (the solver reads the QP data twice)
-    for cls, name, build in ((LineSearch, "full", ref.line_search_full),
-                             (LineSearch, "shorter", ref.line_search_shorter),
-                             (CondensedQp, "data", ref.condensed_data)):
+    # the SX functions also in place of the MX definitions, so that the disk cache keys them
+    # by their own serialisations, as the op-by-op construction did (an SX function's
+    # expansion is itself)
+    swaps = ((LineSearch, "full", ref.line_search_full),
+             (LineSearch, "full_definition", ref.line_search_full),
+             (LineSearch, "shorter", ref.line_search_shorter),
+             (LineSearch, "shorter_definition", ref.line_search_shorter),
+             (CondensedQp, "data", ref.condensed_data),
+             (CondensedQp, "data_definition", ref.condensed_data))
+    saved = {(cls, name): cls.__dict__[name] for cls, name, _ in swaps}
+    for cls, name, build in swaps:  # cached per instance, as the toolbox's own
         attr = functools.cached_property(lambda s, build=build: build(s.ocp))
         attr.__set_name__(cls, name)
         setattr(cls, name, attr)
@@ -88,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.designs:
         controller = mpc_controller(load_design(ROOT / path))  # compiles if not cached
         ocp = controller.ocp
-        build_time(ocp, True)  # untimed: the baseline's first build
+        build_time(ocp, True)  # untimed: the baseline's first build (compiles if not cached)
         new, old = [], []
         for _ in range(max(1, args.repeat)):
             new.append(build_time(ocp, False))

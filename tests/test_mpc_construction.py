@@ -220,3 +220,29 @@ def test_the_reference_construction_can_tell_a_change():
     with pytest.raises(AssertionError):
         assert_same(LineSearch(ocp, cq).full(w, x0, ref, du, cq.theta()),
                     other(w, x0, ref, du, cq.theta()))
+
+
+def test_compiled_line_search_is_the_expansion_of_its_definition(tmp_path, monkeypatch):
+    """``compile_function(..., expand=True)``: the compiled twin of an MX definition computes
+    its expansion (bit for bit: -ffp-contract=off, the same operations) and is cached under
+    a key of its own, not the key of the definition compiled as it stands."""
+    from toolbox import compiled
+
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
+    if compiled.compiler() is None:
+        pytest.skip("no C compiler")
+    ocp = random_ocp(0, *CASES[0])
+    ocp = Ocp(ocp.nominal, dataclasses.replace(ocp.settings, horizon=2))
+    cq = CondensedQp(ocp)
+    ls = LineSearch(ocp, cq)
+    twin, account = compiled.compile_function(ls.full_definition, "-O1", expand=True)
+    assert twin is not None, account
+    path = compiled.cached_path(ls.full_definition, "-O1", expand=True)
+    assert path.exists() and path != compiled.cached_path(ls.full_definition, "-O1")
+    assert [p.name for p in tmp_path.glob("*.so")] == [path.name]
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        w, x0, ref, du = random_point(ocp, rng)
+        for a, b in zip(twin(w, x0, ref, du, cq.theta()), ls.full(w, x0, ref, du, cq.theta()),
+                        strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b))

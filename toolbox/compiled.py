@@ -55,28 +55,40 @@ def _content_hash(fn: ca.Function) -> hashlib._Hash:
     return hit[1].copy()
 
 
-def cached_path(fn: ca.Function, level: str = "-O2") -> Path | None:
-    """Where the compiled twin of ``fn`` is (or will be) cached; None without a compiler."""
+def cached_path(fn: ca.Function, level: str = "-O2", expand: bool = False) -> Path | None:
+    """Where the compiled twin of ``fn`` (with ``expand``: of ``fn.expand()``) is (or will
+    be) cached; None without a compiler.
+
+    The key is a SHA-256 of ``fn``'s serialisation, the compiler, the flags and CasADi's
+    version. With ``expand`` it is ``fn``'s own serialisation, not its expansion's: an MX
+    function calling SX functions serialises each of them once, where its expansion holds
+    every call's operations inlined (the MPC's line search: one rollout instead of two or
+    three, a third to a half of the bytes). The key cannot miss a change of what is compiled:
+    the expansion is a function of ``fn``'s content and of CasADi's version alone, and both
+    are in the key (with the word "expand", so the two kinds of twins never share a key)."""
     cc = compiler()
     if cc is None:
         return None
     digest = _content_hash(fn)
-    digest.update(" ".join((cc, level, *FLAGS, ca.__version__)).encode())
+    recipe = ("expand",) if expand else ()
+    digest.update(" ".join((cc, level, *FLAGS, ca.__version__, *recipe)).encode())
     return cache_dir() / f"{fn.name()}_{digest.hexdigest()[:20]}.so"
 
 
-def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
-                     ) -> tuple[ca.Function | None, str]:
+def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0,
+                     expand: bool = False) -> tuple[ca.Function | None, str]:
     """(compiled twin or None, a one-line account of what happened).
 
     ``level`` is the optimisation flag: large unrolled functions (the MPC's condensing)
-    compile several times faster at -O1 for a few per cent of speed.
+    compile several times faster at -O1 for a few per cent of speed. ``expand``: compile
+    ``fn.expand()`` (one SX function, its calls inlined), keyed by ``fn`` (``cached_path``);
+    the expansion is built only when the file is not cached yet.
     """
     cc = compiler()
     if cc is None:
         return None, "interpreted (no C compiler, or WMR_TOOLBOX_COMPILE=0)"
     flags = (level, *FLAGS)
-    so_path = cached_path(fn, level)
+    so_path = cached_path(fn, level, expand)
     assert so_path is not None  # a compiler is present
     name = fn.name()
     key = so_path.stem[len(name) + 1:]
@@ -87,7 +99,7 @@ def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
                 c_name = f"{name}_{key}.c"
                 gen = ca.CodeGenerator(c_name, {"with_header": False})
-                gen.add(fn)
+                gen.add(fn.expand() if expand else fn)
                 gen.generate(tmp + os.sep)
                 tmp_so = Path(tmp) / f"{name}_{key}.so"
                 proc = subprocess.run([cc, *flags, str(Path(tmp) / c_name), "-o", str(tmp_so),

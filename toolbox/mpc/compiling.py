@@ -18,29 +18,32 @@ LOG = logging.getLogger("toolbox.mpc")
 
 
 def cached_compile(fn: ca.Function, level: str = "-O1", required: bool = True,
-                   announce: bool = True) -> ca.Function:
+                   announce: bool = True, expand: bool = False) -> ca.Function:
     """``fn`` as compiled C, compiled once per machine and loaded in milliseconds afterwards;
     ``fn`` itself without a C compiler (or with WMR_TOOLBOX_COMPILE=0). The first build of a
     structure logs one line (a warning of the ``toolbox.mpc`` logger, which Python prints
     on stderr when no handler is set up): it takes seconds. A failed compile is an error when
-    ``required`` (jit = true), else the interpreted function, with a warning."""
+    ``required`` (jit = true), else the interpreted function, with a warning.
+    ``expand``: ``fn`` is an MX definition whose expansion is compiled (and interpreted
+    without a compiler), see ``compiled.cached_path``."""
     if compiled.compiler() is None:
-        return fn
+        return fn.expand() if expand else fn
     if announce:
-        announce_first_build([(fn, level)])
-    out, account = compiled.compile_function(fn, level)
+        announce_first_build([(fn, level, expand)])
+    out, account = compiled.compile_function(fn, level, expand=expand)
     if out is None:
         if required:
             raise SolverError(f"could not compile the MPC's QP data (jit = true): {account}")
         LOG.warning("toolbox: the MPC runs interpreted: %s", account)
-        return fn
+        return fn.expand() if expand else fn
     return out
 
 
-def announce_first_build(functions: list[tuple[ca.Function, str]]) -> None:
-    """One log line if any of (function, level) is not compiled yet on this machine."""
-    paths = [compiled.cached_path(fn, level) for fn, level in functions]
-    todo = [fn.name() for (fn, _), p in zip(functions, paths, strict=True)
+def announce_first_build(functions: list[tuple[ca.Function, str, bool]]) -> None:
+    """One log line if any of (function, level, expand) is not compiled yet on this
+    machine (``cached_compile``'s arguments)."""
+    paths = [compiled.cached_path(fn, level, expand) for fn, level, expand in functions]
+    todo = [fn.name() for (fn, _, _), p in zip(functions, paths, strict=True)
             if p is not None and not p.exists()]
     if todo:
         LOG.warning("toolbox: first build of this MPC structure on this machine: compiling "

@@ -111,14 +111,24 @@ class CondensedQp:
     @cached_property
     def data(self) -> ca.Function:
         """One SX function: the model's linearisation at every stage, then the condensing
-        (``_condense``), inlined. (Mapping the stage function instead, a loop in C, compiled
-        no faster and ran slower: measured.)"""
+        (``_condense``), inlined: the expansion of ``data_definition``. (Mapping the stage
+        function instead, a loop in C, compiled no faster and ran slower: measured.)"""
+        return self.data_definition.expand()
+
+    @cached_property
+    def data_definition(self) -> ca.Function:
+        """``data`` as an MX function: its matrix operations as MX nodes, its per-element
+        parts (the model's linearisation, J'J, the regularisation) as SX functions it calls.
+        Its expansion holds the operations of the SX function built directly (a test
+        compares the serialisations); it builds in less time and serialises in a fifth of
+        the bytes, and the disk cache keys the compiled ``data`` by it
+        (``compiled.cached_path``), so a cached build never expands it."""
         ocp = self.ocp
         n_stage, nx = ocp.horizon, ocp.nx
-        w = ca.SX.sym("w", ocp.nw)
-        x0 = ca.SX.sym("x0", nx)
-        ref = ca.SX.sym("ref", NREF * (n_stage + 1))
-        theta = ca.SX.sym("theta", len(self.theta()))
+        w = ca.MX.sym("w", ocp.nw)
+        x0 = ca.MX.sym("x0", nx)
+        ref = ca.MX.sym("ref", NREF * (n_stage + 1))
+        theta = ca.MX.sym("theta", len(self.theta()))
         p, period = self._symbols(theta)[:2]
         w0 = ca.vertcat(x0, w[nx:])
         model = self._model()
@@ -133,25 +143,20 @@ class CondensedQp:
     @cached_property
     def _condense(self) -> ca.Function:
         """(w, x0, ref, theta, A_k, B_k, F(x_k, u_k) stacked) -> the condensed QP data; one
-        SX function, the recursions unrolled (about 12 000 operations at N = 20)."""
+        MX function of the stage blocks, the recursions unrolled (about 12 000 operations
+        at N = 20 once expanded)."""
         ocp = self.ocp
         n_stage, nx, nu = ocp.horizon, ocp.nx, ocp.nu
-        w = ca.SX.sym("w", ocp.nw)
-        x0 = ca.SX.sym("x0", nx)
-        ref = ca.SX.sym("ref", NREF * (n_stage + 1))
-        theta = ca.SX.sym("theta", len(self.theta()))
-        a_in = ca.SX.sym("a", nx * nx * n_stage)
-        b_in = ca.SX.sym("b", nx * nu * n_stage)
-        f_in = ca.SX.sym("f", nx * n_stage)
+        w = ca.MX.sym("w", ocp.nw)
+        x0 = ca.MX.sym("x0", nx)
+        ref = ca.MX.sym("ref", NREF * (n_stage + 1))
+        theta = ca.MX.sym("theta", len(self.theta()))
+        a_in = ca.MX.sym("a", nx * nx * n_stage)
+        b_in = ca.MX.sym("b", nx * nu * n_stage)
+        f_in = ca.MX.sym("f", nx * n_stage)
         u_lo, u_hi, x_lo, x_hi, band = self._symbols(theta)[4:]
         w0 = ca.vertcat(x0, w[nx:])
-        wl = ca.SX.sym("wl", ocp.nw)
-        r_sym = self.residuals(wl, ref, theta)
-        jac_sym = ca.jacobian(r_sym, wl)
-        _check_stage_separable(ocp, jac_sym.sparsity())
-        jtj = ca.Function("jtj", [wl, ref, theta], [ca.mtimes(jac_sym.T, jac_sym),
-                                                    ca.mtimes(jac_sym.T, r_sym)])
-        hess, grad = jtj(w0, ref, theta)
+        hess, grad = self._gauss_newton()(w0, ref, theta)
         xs = [w0[ocp.x_index(k)] for k in range(n_stage + 1)]
         us = [w0[ocp.u_index(k)] for k in range(n_stage)]
         xi = [ocp.x_index(k) for k in range(n_stage + 1)]
@@ -167,8 +172,8 @@ class CondensedQp:
         # forward: G_kj (j < k) side by side in g_row[k] = [G_k0, ..., G_k,k-1] (nx x k nu)
         # and t_k. One product A_k [G_k0, ..., t_k] per stage instead of one per block: a
         # product is computed column by column, so the operations are the same
-        g_row = [ca.SX(nx, 0)]
-        t = [ca.SX.zeros(nx, 1)]
+        g_row = [ca.MX(nx, 0)]
+        t = [ca.MX.zeros(nx, 1)]
         for k in range(n_stage):
             prod = ca.mtimes(a_m[k], ca.horzcat(g_row[k], t[k]))
             g_row.append(ca.horzcat(prod[:, :k * nu], b_m[k]))
@@ -182,7 +187,7 @@ class CondensedQp:
             at = ca.mtimes(a_m[k].T, ca.horzcat(ca.mtimes(p_m[k + 1], a_m[k]), lam[k + 1]))
             p_m[k] = q_blk[k] + at[:, :nx]
             lam[k] = qv[k] + ca.mtimes(q_blk[k], t[k]) + at[:, nx:]
-        blocks = [[ca.SX.zeros(nu, nu) for _ in range(n_stage)] for _ in range(n_stage)]
+        blocks = [[ca.MX.zeros(nu, nu) for _ in range(n_stage)] for _ in range(n_stage)]
         grads = []
         for i in range(n_stage):
             # B_i' [P_{i+1}, l_{i+1}]; B_i' P_{i+1} [G_{i+1,0}, ..., B_i]; S_i [G_i0, ..., t_i]
@@ -197,12 +202,12 @@ class CondensedQp:
                     blocks[i][j] = h_ij
                     blocks[j][i] = h_ij.T
             grads.append(sv[i] + sg[:, i * nu:] + bt[:, nx:])
-        h = ca.densify(ca.blockcat(blocks) + REGULARIZATION * ca.SX.eye(self.n))
+        h = _regularised(ca.blockcat(blocks))
         g = ca.vertcat(*grads)
         # general rows, dense in du: finite state bounds, steering-rate rows
         rows, lo, hi = [], [], []
         for k, comp, _, _ in self.state_rows:
-            coeff = [g_row[k][comp, :]] + [ca.SX.zeros(1, nu) for _ in range(k, n_stage)]
+            coeff = [g_row[k][comp, :]] + [ca.MX.zeros(1, nu) for _ in range(k, n_stage)]
             rows.append(ca.horzcat(*coeff))
             value = xs[k][comp] + t[k][comp]
             which = self.bounded_states.index(comp)
@@ -210,21 +215,33 @@ class CondensedQp:
             hi.append(x_hi[which] - value)
         if ocp.ng:
             for k in range(n_stage):  # du_k[1] - dx_k[4], dx_k = sum_j G_kj du_j + t_k
-                coeff = [-g_row[k][4, :], ca.SX(ca.DM([[0.0, 1.0]]))]
-                coeff += [ca.SX.zeros(1, nu) for _ in range(k + 1, n_stage)]
+                coeff = [-g_row[k][4, :], ca.MX(ca.DM([[0.0, 1.0]]))]
+                coeff += [ca.MX.zeros(1, nu) for _ in range(k + 1, n_stage)]
                 rows.append(ca.horzcat(*coeff))
                 value = us[k][1] - xs[k][4] - t[k][4]
                 lo.append(-band - value)
                 hi.append(band - value)
-        a_rows = ca.densify(ca.vertcat(*rows)) if rows else ca.SX(0, self.n)
-        lba = ca.vertcat(*lo) if lo else ca.SX(0, 1)
-        uba = ca.vertcat(*hi) if hi else ca.SX(0, 1)
+        a_rows = ca.densify(ca.vertcat(*rows)) if rows else ca.MX(0, self.n)
+        lba = ca.vertcat(*lo) if lo else ca.MX(0, 1)
+        uba = ca.vertcat(*hi) if hi else ca.MX(0, 1)
         u_now = ca.vertcat(*us)
         lin = ca.vertcat(*[ca.vec(m) for m in a_m + b_m + c_v])
         return ca.Function(
             "condense", [w, x0, ref, theta, a_in, b_in, f_in],
             [h, g, a_rows, lba, uba, ca.repmat(u_lo, n_stage) - u_now,
              ca.repmat(u_hi, n_stage) - u_now, lin])
+
+    def _gauss_newton(self) -> ca.Function:
+        """(w, ref, theta) -> (J'J, J'r) of the residuals, one SX function."""
+        ocp = self.ocp
+        wl = ca.SX.sym("wl", ocp.nw)
+        ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
+        theta = ca.SX.sym("theta", len(self.theta()))
+        r_sym = self.residuals(wl, ref, theta)
+        jac_sym = ca.jacobian(r_sym, wl)
+        _check_stage_separable(ocp, jac_sym.sparsity())
+        return ca.Function("jtj", [wl, ref, theta], [ca.mtimes(jac_sym.T, jac_sym),
+                                                     ca.mtimes(jac_sym.T, r_sym)])
 
     def _model(self) -> ca.Function:
         """(x, u, p, period) -> (A, B, F(x, u)) of the prediction model over one sample."""
@@ -243,7 +260,7 @@ class CondensedQp:
         n_stage, nx, nu = ocp.horizon, ocp.nx, ocp.nu
         w = ca.SX.sym("w", ocp.nw)
         x0 = ca.SX.sym("x0", nx)
-        lin = ca.SX.sym("lin", self.data.size1_out(7))
+        lin = ca.SX.sym("lin", self.data_definition.size1_out(7))
         du = ca.SX.sym("du", self.n)
         a_size, b_size = nx * nx, nx * nu
         off_b, off_c = n_stage * a_size, n_stage * (a_size + b_size)
@@ -260,6 +277,16 @@ class CondensedQp:
         w0 = ca.vertcat(x0, w[nx:])
         return ca.Function("condensed_expand", [w, x0, lin, du], [w0 + dw, ca.norm_inf(dw)],
                            ["w", "x0", "lin", "du"], ["w_next", "step"])
+
+
+def _regularised(blocks: ca.MX) -> ca.MX:
+    """densify(blocks + REGULARIZATION I) through an SX function: as an MX sum the constant
+    would come first, (1e-8 + H_ii) where the directly built function has (H_ii + 1e-8): the
+    same numbers, not the same serialisation."""
+    hb = ca.SX.sym("hb", blocks.sparsity())
+    n = blocks.size1()
+    return ca.Function("regularised", [hb], [ca.densify(hb + REGULARIZATION * ca.SX.eye(n))]
+                       )(blocks)
 
 
 def _check_stage_separable(ocp: Ocp, jac: ca.Sparsity) -> None:

@@ -15,6 +15,13 @@ the merit wins (backtracking), and if none does the shortest is taken and the it
 reports ``descent = 0``. Both parts are SX functions of numbers-free inputs (``theta`` as in
 ``condense.py``), compiled with the QP data under ``jit``; the second runs only when the
 first rejects the full step (a CasADi conditional in the step function).
+
+Construction: the rollout and its merit are one SX function of the step length (``merit``),
+built once; each part is an MX function calling it at its step lengths (``*_definition``),
+and the part itself is that function's expansion, every call inlined with its alpha folded as
+a constant (the same operations, in the same order, as building each rollout anew: a test
+compares the serialisations). The disk cache keys the compiled parts by their definitions,
+which serialise a third to a half of the bytes of the expansions (``compiled.cached_path``).
 """
 
 from __future__ import annotations
@@ -79,53 +86,48 @@ class LineSearch:
                            [wa, 0.5 * ca.sumsqr(r) + PENALTY * excess],
                            ["w", "x0", "ref", "du", "alpha", "theta"], ["w_alpha", "phi"])
 
-    def _merits(self, alphas: tuple[float, ...], base: bool = True):
-        ocp = self.ocp
-        w = ca.SX.sym("w", ocp.nw)
-        x0 = ca.SX.sym("x0", ocp.nx)
-        ref = ca.SX.sym("ref", NREF * (ocp.horizon + 1))
-        du = ca.SX.sym("du", ocp.horizon * ocp.nu)
-        theta = ca.SX.sym("theta", self.merit.size1_in(5))
-
-        def merit(alpha: float):
-            return tuple(self.merit(w, x0, ref, du, alpha, theta))
-
-        if not base:  # given: the full step's function computed it
-            phi_base = ca.SX.sym("phi_base")
-            return [w, x0, ref, du, theta, phi_base], phi_base, {a: merit(a) for a in alphas}
-        _, phi_base = merit(0.0)
-        # rounding: at a converged plan the full step's merit equals the base's to the last
-        # digits; a step that is no worse than that counts as a descent
-        phi_base = phi_base + 1e-10 * (1 + ca.fabs(phi_base))
-        return [w, x0, ref, du, theta], phi_base, {a: merit(a) for a in alphas}
+    def _symbols(self, mx: bool = False) -> list:
+        """Symbols of (w, x0, ref, du, theta)."""
+        ocp, sym = self.ocp, (ca.MX if mx else ca.SX).sym
+        return [sym("w", ocp.nw), sym("x0", ocp.nx), sym("ref", NREF * (ocp.horizon + 1)),
+                sym("du", ocp.horizon * ocp.nu), sym("theta", self.merit.size1_in(5))]
 
     @cached_property
-    def full(self) -> ca.Function:
-        args, phi_base, cands = self._merits(ALPHAS[:1])
-        wa, phi = cands[ALPHAS[0]]
-        return ca.Function("rti_line_search_full", args, [wa, phi, phi_base],
+    def full_definition(self) -> ca.Function:
+        """``full`` as an MX function calling ``merit`` at alpha = 1 and 0 (its expansion,
+        ``full``, is the SX function that ``jit`` compiles)."""
+        w, x0, ref, du, theta = args = self._symbols(mx=True)
+        wa, phi = self.merit(w, x0, ref, du, ALPHAS[0], theta)
+        _, phi_zero = self.merit(w, x0, ref, du, 0.0, theta)
+        return ca.Function("rti_line_search_full", args, [wa, phi, _allowance()(phi_zero)],
                            ["w", "x0", "ref", "du", "theta"], ["w_full", "phi", "phi_base"])
 
     @cached_property
-    def shorter(self) -> ca.Function:
-        args, phi_base, cands = self._merits(ALPHAS[1:], base=False)
-        short = ALPHAS[-1]
-        # no step lowers the merit: the shortest all the same (the QP step is a descent
-        # direction of the model; the caller counts the sample as not converged)
-        best_w, best_a, descent = cands[short][0], ca.SX(short), ca.SX(0)
-        for alpha in reversed(ALPHAS[1:]):  # shortest first: a longer descending step wins
-            wa, phi = cands[alpha]
-            better = phi < phi_base
-            best_w = ca.if_else(better, wa, best_w)
-            best_a = ca.if_else(better, alpha, best_a)
-            descent = ca.if_else(better, 1, descent)
-        return ca.Function("rti_line_search_shorter", args, [best_w, best_a, descent],
+    def shorter_definition(self) -> ca.Function:
+        """``shorter`` as an MX function calling ``merit`` at the shorter steps."""
+        args = self._symbols(mx=True)
+        phi_base = ca.MX.sym("phi_base")
+        cands = [self.merit(*args[:4], alpha, args[4]) for alpha in ALPHAS[1:]]
+        best = _longest_descending(self.ocp.nw)(phi_base, *[v for cand in cands for v in cand])
+        return ca.Function("rti_line_search_shorter", [*args, phi_base], best,
                            ["w", "x0", "ref", "du", "theta", "phi_base"],
                            ["w_next", "alpha", "descent"])
 
+    @cached_property
+    def full(self) -> ca.Function:
+        """(w, x0, ref, du, theta) -> (w_full, phi, phi_base), one SX function."""
+        return self.full_definition.expand()
+
+    @cached_property
+    def shorter(self) -> ca.Function:
+        """(w, x0, ref, du, theta, phi_base) -> (w_next, alpha, descent), one SX function."""
+        return self.shorter_definition.expand()
+
     def functions(self) -> list[ca.Function]:
-        """The SX functions that ``jit`` compiles."""
-        return [self.full, self.shorter]
+        """The functions that ``jit`` compiles, as their MX definitions: the compiled code is
+        their expansion (``compiled.compile_function(..., expand=True)``), the same as
+        ``full`` and ``shorter``."""
+        return [self.full_definition, self.shorter_definition]
 
     def step(self, w, x0, ref, du, theta, full: ca.Function | None = None,
              shorter: ca.Function | None = None):
@@ -142,3 +144,31 @@ class LineSearch:
         switch = ca.Function.conditional("rti_line_search", [try_shorter], take_full)
         out = switch(phi < phi_base, w_full, w, x0, ref, du, theta, phi_base)
         return out[0], out[1], out[2]
+
+
+def _allowance() -> ca.Function:
+    """phi_base -> phi_base + rounding allowance: at a converged plan the full step's merit
+    equals the base's to the last digits; a step that is no worse than that counts as a
+    descent. (An SX function, so that its operations keep their order in the expansion.)"""
+    phi = ca.SX.sym("phi")
+    return ca.Function("merit_allowance", [phi], [phi + 1e-10 * (1 + ca.fabs(phi))])
+
+
+def _longest_descending(nw: int) -> ca.Function:
+    """(phi_base, w_a, phi_a for each shorter alpha) -> (w_next, alpha, descent): the longest
+    step whose merit is below phi_base; none: the shortest all the same (the QP step is a
+    descent direction of the model; the caller counts the sample as not converged)."""
+    phi_base = ca.SX.sym("phi_base")
+    args, cands = [phi_base], {}
+    for alpha in ALPHAS[1:]:
+        cands[alpha] = ca.SX.sym("w_a", nw), ca.SX.sym("phi_a")
+        args += cands[alpha]
+    short = ALPHAS[-1]
+    best_w, best_a, descent = cands[short][0], ca.SX(short), ca.SX(0)
+    for alpha in reversed(ALPHAS[1:]):  # shortest first: a longer descending step wins
+        wa, phi = cands[alpha]
+        better = phi < phi_base
+        best_w = ca.if_else(better, wa, best_w)
+        best_a = ca.if_else(better, alpha, best_a)
+        descent = ca.if_else(better, 1, descent)
+    return ca.Function("longest_descending", args, [best_w, best_a, descent])

@@ -170,26 +170,30 @@ class _LineSearchParts:
         return self.search.functions()
 
     def build(self) -> None:
-        full, shorter = self.search.full, self.search.shorter
-        if self.jit:
-            full = cached_compile(full, required=self.required, announce=False)
-            shorter = cached_compile(shorter, required=self.required, announce=False)
-        self.full, self.shorter = full, shorter
+        if self.jit:  # keyed by the MX definitions: the SX expansions are built on a miss
+            s = self.search
+            self.full = cached_compile(s.full_definition, required=self.required,
+                                       announce=False, expand=True)
+            self.shorter = cached_compile(s.shorter_definition, required=self.required,
+                                          announce=False, expand=True)
+        else:
+            self.full, self.shorter = self.search.full, self.search.shorter
 
     def __call__(self, w, x0, ref, du, theta):
         return self.search.step(w, x0, ref, du, theta, self.full, self.shorter)
 
 
 def _jit_functions(ocp: Ocp, qp_solver: str, ls: _LineSearchParts | None,
-                   cq: CondensedQp | None = None) -> list[tuple[ca.Function, str]]:
-    """The functions that ``jit`` compiles, with their optimisation levels (``cq``: the
-    condensing the step will use, so that it is built once)."""
+                   cq: CondensedQp | None = None) -> list[tuple[ca.Function, str, bool]]:
+    """The functions that ``jit`` compiles, with their optimisation levels and whether
+    their expansion is compiled (``cq``: the condensing the step will use, so that it is
+    built once)."""
     if qp_solver == "daqp":
         cq = cq if cq is not None else CondensedQp(ocp)
-        out = [(cq.data, "-O1"), (cq.expand, "-O1")]
+        out = [(cq.data_definition, "-O1", True), (cq.expand, "-O1", False)]
     else:
-        out = [(ocp.qp_data, "-O2")]
-    return out + ([(f, "-O1") for f in ls.functions()] if ls is not None else [])
+        out = [(ocp.qp_data, "-O2", False)]
+    return out + ([(f, "-O1", True) for f in ls.functions()] if ls is not None else [])
 
 
 def _finish(ocp: Ocp, w, x0, ref, w_full, dw_norm, du, cost, lam_a, lam_x, ls, theta
@@ -228,10 +232,12 @@ def _condensed_step(ocp: Ocp, jit: bool, ls: _LineSearchParts | None = None,
                     required: bool = True, cq: CondensedQp | None = None) -> ca.Function:
     """QP data condensed onto the inputs (``condense.py``), DAQP, the states expanded."""
     cq = cq if cq is not None else CondensedQp(ocp)
-    data, expand = cq.data, cq.expand
-    if jit:
-        data = cached_compile(data, required=required, announce=False)
-        expand = cached_compile(expand, required=required, announce=False)
+    if jit:  # keyed by the MX definition of the data: expanded on a cache miss only
+        data = cached_compile(cq.data_definition, required=required, announce=False,
+                              expand=True)
+        expand = cached_compile(cq.expand, required=required, announce=False)
+    else:
+        data, expand = cq.data, cq.expand
     qp = {"h": data.sparsity_out("h"), "a": data.sparsity_out("a")}
     conic = ca.conic("mpc_qp", "daqp", qp, {"error_on_fail": False})
     w = ca.MX.sym("w", ocp.nw)
