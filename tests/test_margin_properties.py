@@ -8,7 +8,8 @@ repeatable; ``tests/margin_campaign.py`` runs thousands (see docs/requirements.m
 
 from __future__ import annotations
 
-from hypothesis import given, settings
+import pytest
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from random_robots import N_UNITS, check_robot, robot_from
 
@@ -42,3 +43,63 @@ def test_the_drawn_robots_span_the_ranges():
     assert lo.true.lin_friction == 1e-3 and abs(hi.true.lin_friction / 1e2 - 1) < 1e-12
     assert lo.dt == 1e-4 and abs(hi.dt / 0.05 - 1) < 1e-12
     assert lo.kind == "ackermann" and hi.kind == "diffdrive"
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(u=UNITS)
+@example(u=[0.5] * N_UNITS)  # symmetric: mirrored
+def test_the_mirrored_wheel_loop_is_the_left_one_where_check_says_so(u):
+    """``check`` takes the right wheel's analysis from the left one's when the robot is its own
+    mirror image (``Loop.mirror_of``). The claim against the frequency responses of the two
+    realisations, each by its own factoring at random points off the axis (the two transfer
+    functions agree to rounding, 1e-9 relative), and the analysis against the right loop's own
+    margins (1e-9: two factorings of one L)."""
+    import numpy as np
+
+    from toolbox.analysis.check import _analyse
+    from toolbox.analysis.freqresp import FrequencyResponse
+    from toolbox.analysis.margins import margins
+
+    robot = robot_from(_kind(u, "diffdrive"))
+    loops = robot.loops()
+    mirrored = loops["wheel_right"].mirror_of == "wheel_left"
+    assert mirrored or not robot.symmetric
+    if not mirrored:
+        return
+    rng = np.random.default_rng(int(1e6 * u[1]))
+    for basis in ("continuous_ss", "implemented_ss"):
+        left, right = getattr(loops["wheel_left"], basis), getattr(loops["wheel_right"], basis)
+        if left.is_discrete:
+            points = np.exp(rng.uniform(-0.5, 0.5, 8) + 1j * rng.uniform(0, np.pi, 8))
+        else:
+            scale = float(np.max(np.abs(np.linalg.eigvals(left.a))))
+            points = scale * (rng.uniform(0.1, 2, 8) + 1j * rng.uniform(-2, 2, 8))
+        fl, fr = (FrequencyResponse(x).at_points(points, exact=True)[:, 0, 0]
+                  for x in (left, right))
+        assert np.allclose(fl, fr, rtol=1e-9, atol=0), (basis, robot.describe())
+    got = _analyse(loops)["wheel_right"]
+    own = margins(loops["wheel_right"].implemented_ss)
+    assert got.name == "wheel_right" and "right wheel" in got.description
+    for key in ("gain_margin", "phase_margin_deg", "delay_margin_s", "disk_margin"):
+        x, y = getattr(got.implemented, key), getattr(own, key)
+        assert (x == y) or abs(x - y) <= 1e-9 * abs(y), (key, x, y, robot.describe())
+
+
+@pytest.mark.parametrize("unit, value", [(14, 0.9), (16, 0.9)])
+def test_a_robot_with_unequal_wheels_is_not_mirrored(unit, value):
+    """Unequal true wheel radii (unit 14) or nominal encoder radii (unit 16): the two wheel loops
+    differ (their responses by far more than rounding), and ``check`` analyses each."""
+    import numpy as np
+
+    from toolbox.analysis.freqresp import FrequencyResponse
+
+    u = [0.5] * N_UNITS
+    u[13] = u[15] = 0.1  # both asymmetries on; the unit under test sets their size
+    u[14 if unit == 16 else 16] = 0.5  # the other one of size 0
+    u[unit] = value
+    loops = robot_from(u).loops()
+    assert loops["wheel_right"].mirror_of is None
+    left, right = loops["wheel_left"].continuous_ss, loops["wheel_right"].continuous_ss
+    points = np.array([1j, 10j, 100j])
+    fl, fr = (FrequencyResponse(x).at_points(points)[:, 0, 0] for x in (left, right))
+    assert not np.allclose(fl, fr, rtol=1e-6, atol=0)

@@ -422,3 +422,52 @@ def test_mimo_disk_margin_equals_a_brute_force_inversion_of_i_plus_l(dt):
         eye = np.eye(2)
         brute = 1 / mu2(np.linalg.inv(eye[None] + lw) - 0.5 * eye[None]).max()
         assert alpha <= brute * (1 + 1e-9) and brute - alpha <= 1e-3 * brute, (alpha, brute)
+
+
+def _jordan_realisation(rng, n: int, p: int, m: int, dt: float) -> StateSpaceData:
+    """A random realisation whose A is not diagonalisable (a Jordan block, as a delay line or
+    an encoder difference gives), hidden by a random similarity."""
+    lam = -rng.uniform(0.1, 20)
+    jordan = np.diag(np.full(n, lam)) + np.diag(np.ones(n - 1), 1)
+    t = rng.normal(size=(n, n)) + 3 * np.eye(n)
+    a = t @ jordan @ np.linalg.inv(t)
+    if dt:
+        a = np.eye(n) + dt * a  # poles near z = 1, as a fast-sampled loop has
+    return StateSpaceData(a, rng.normal(size=(n, m)), rng.normal(size=(p, n)),
+                          rng.normal(size=(p, m)), dt)
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.01])
+@pytest.mark.parametrize("shape", [(1, 1), (2, 2)])
+def test_schur_evaluation_equals_a_solve_per_point(dt, shape):
+    """The Schur path (loops the modal form cannot take, and ``exact`` values) against the
+    oracle c (pI - A)^-1 b + d by one LU solve per point, in the delta form for discrete loops:
+    both are backward stable, so they agree to a few hundred eps of the resolvent's
+    condition; 1e-10 relative leaves room for poles within 1e-3 of the grid."""
+    from toolbox.analysis.freqresp import FrequencyResponse
+
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        n = int(rng.integers(2, 9))
+        ss = _jordan_realisation(rng, n, *shape, dt)
+        fr = FrequencyResponse(ss)
+        assert not fr.modal  # the Jordan block: the Schur path, not the modal sum
+        top = 0.9 * math.pi / dt if dt else 1e4
+        omega = np.geomspace(1e-3, top, 257)
+        got = fr.matrix(omega, exact=True)
+        m = ss.a - (np.eye(n) if dt else 0.0)
+        for k, w in enumerate(omega):
+            v = np.expm1(1j * w * dt) if dt else 1j * w
+            want = ss.c @ np.linalg.solve(v * np.eye(n) - m, ss.b) + ss.d
+            assert np.allclose(got[k], want, rtol=1e-10, atol=1e-12 * np.abs(want).max()), w
+
+
+def test_schur_evaluation_on_a_pole_is_infinite():
+    """A point exactly on a pole (an integrator at s = 0) is infinite, as a failed solve was."""
+    from toolbox.analysis.freqresp import FrequencyResponse
+
+    a = np.array([[0.0, 1.0], [0.0, 0.0]])  # a double integrator: not diagonalisable
+    ss = StateSpaceData(a, np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]), np.zeros((1, 1)), 0.0)
+    out = FrequencyResponse(ss).at_points(np.array([0.0, 2.0j]))[:, 0, 0]
+    assert np.isinf(out[0])
+    assert out[1] == pytest.approx(1 / (2.0j) ** 2, rel=1e-14)

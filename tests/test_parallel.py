@@ -125,3 +125,34 @@ def _dies(x: int) -> int:
 def test_a_worker_that_dies_is_an_error_not_a_hang():
     with pytest.raises(RuntimeError, match="a worker process died"):
         ordered_map(_dies, list(range(6)), 2)
+
+
+@pytest.mark.parametrize("preset, expected", [(None, "1"), ("3", "3")])
+def test_the_command_line_runs_one_blas_thread_unless_told(preset, expected):
+    """The toolbox's matrices are small: OpenBLAS's thread pool only oversubscribes the cores
+    beside the --jobs workers. A command sets OPENBLAS_NUM_THREADS=1 before NumPy loads (its
+    pool is sized then), and keeps a value the user set; NumPy's own report of its pool (the
+    oracle, read in the same process) says what it got."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS",
+                                                              "MKL_NUM_THREADS")}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = ("import ctypes, sys\n"
+            "from toolbox.cli import main\n"
+            "main(['check', sys.argv[1], '--quiet'])\n"
+            "import numpy\n"
+            "paths = {l.split()[-1] for l in open('/proc/self/maps') if 'openblas' in l}\n"
+            "for path in paths:\n"
+            "    lib = ctypes.CDLL(path)\n"
+            "    for name in ('scipy_openblas_get_num_threads64_', 'openblas_get_num_threads'):\n"
+            "        if hasattr(lib, name):\n"
+            "            print('threads', getattr(lib, name)())\n")
+    design = ROOT / "designs" / "seed" / "ackermann_speed.toml"
+    out = subprocess.run([sys.executable, "-c", code, str(design)], capture_output=True,
+                         text=True, env=env, cwd=ROOT, check=True).stdout.split()
+    if "threads" not in out:
+        pytest.skip("NumPy's BLAS is not an OpenBLAS this test can ask")
+    assert min(int(out[-1]), os.cpu_count() or 1) == min(int(expected), os.cpu_count() or 1)

@@ -75,8 +75,24 @@ def main(argv: list[str] | None = None) -> int:
         return ExitCode.PIPE_CLOSED
 
 
+# The toolbox's linear algebra is on small matrices (tens of states, stacks of them): a BLAS
+# thread pool costs more than it gains there, and beside --jobs workers it oversubscribes the
+# cores (toolbox check designs/ on 2 cores: serial 7.6-9.0 s with OpenBLAS's default threads,
+# 6.2-6.5 s with one). A value the user set is kept.
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_blas() -> None:
+    """One BLAS thread per process, unless the environment says otherwise; only before NumPy
+    is imported (its pool is sized then)."""
+    if "numpy" not in sys.modules:
+        for name in BLAS_THREADS:
+            os.environ.setdefault(name, "1")
+
+
 def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    single_threaded_blas()
     top = _top_parser()
     if not argv or argv[0].startswith("-"):
         top.parse_args(argv or ["--help"])  # prints help/version and exits

@@ -216,7 +216,9 @@ def analyse_loop(loop: Loop) -> LoopAnalysis:
 def _analyse(loops: dict[str, Loop]) -> dict[str, LoopAnalysis]:
     out: dict[str, LoopAnalysis] = {}
     for name, loop in loops.items():
-        if loop.channels == 1:
+        if loop.channels == 1 and loop.mirror_of in out:  # the same L: the same analysis
+            out[name] = replace(out[loop.mirror_of], name=name, description=loop.description)
+        elif loop.channels == 1:
             out[name] = analyse_loop(loop)
     if "wheels" in loops:
         out = {"wheels": _mimo(loops["wheels"], out["wheel_left"], out["wheel_right"]), **out}

@@ -150,7 +150,9 @@ class Loop:
     """One feedback loop of a design.
 
     ``continuous_ss`` / ``implemented_ss``: the loop e -> y; ``gains`` the PID gains in it;
-    ``channels`` 1 (a single loop) or 2 (the 2x2 wheel system).
+    ``channels`` 1 (a single loop) or 2 (the 2x2 wheel system). ``mirror_of``: the name of a
+    loop this one is the mirror image of (the right wheel's of the left's, on a robot whose
+    left and right are alike): the same transfer function, so its analysis is that loop's.
     """
 
     name: str
@@ -160,6 +162,7 @@ class Loop:
     gains: PIDGains
     dt: float
     units: str
+    mirror_of: str | None = None
 
     @property
     def channels(self) -> int:
@@ -258,6 +261,16 @@ def design_loops(design: Design, gains: PIDGains | None = None) -> dict[str, Loo
                            sim.substeps, design.encoder, delay)
 
 
+def mirror_symmetric(true, nominal) -> bool:
+    """Whether swapping the wheels maps the robot onto itself (equal left and right radii, true
+    and nominal, and no sideways centre-of-mass offset): then the right wheel's loop, with the
+    left one closed, is the left's with the right closed (omega -> -omega), the same L."""
+    return (true.traction_radius_left == true.traction_radius_right
+            and true.encoder_radius_left == true.encoder_radius_right
+            and nominal.encoder_radius_left == nominal.encoder_radius_right
+            and true.com_offset_y == 0)
+
+
 def loop_of(design: Design, name: str, gains: PIDGains | None = None) -> Loop:
     """The loop ``name`` of ``design``; an unknown name is a ToolboxError listing the known."""
     names = LOOP_NAMES[design.kind]
@@ -298,7 +311,8 @@ def diffdrive_loops(true, nominal, g: PIDGains, dt: float, integrator: str, subs
         "wheel_left": Loop("wheel_left", "left wheel speed loop, right loop closed",
                            cont.close_channel(0, 1), disc.close_channel(0, 1), g, dt, "m/s"),
         "wheel_right": Loop("wheel_right", "right wheel speed loop, left loop closed",
-                            cont.close_channel(1, 0), disc.close_channel(1, 0), g, dt, "m/s"),
+                            cont.close_channel(1, 0), disc.close_channel(1, 0), g, dt, "m/s",
+                            "wheel_left" if mirror_symmetric(true, nominal) else None),
         "v": Loop("v", "body speed v loop (wheel PIDs seen in body coordinates), omega closed",
                   cont_b.close_channel(0, 1), disc_b.close_channel(0, 1), g, dt, "m/s"),
         "omega": Loop("omega", "body rate omega loop (wheel PIDs in body coordinates), v closed",

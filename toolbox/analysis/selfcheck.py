@@ -197,7 +197,7 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     items.append(CheckItem("modulus margin (sweep)", ok,
                            f"analytic {m.modulus_margin:.6g} (|1 + L| there {at:.6g}), sweep "
                            f"{mm_sweep:.6g}"))
-    sw_disk = sweep_disk_margin(ss, w)
+    sw_disk = sweep_disk_margin(ss, w, lw)
     at = _at(ss, m.disk_frequency_rad_s, lambda v: 1 / abs(1 / (1 + v) - 0.5))
     ok = m.disk_margin <= sw_disk * (1 + EXTREMUM_RTOL) and \
         (not math.isfinite(m.disk_margin) or abs(at - m.disk_margin) <= EXTREMUM_RTOL
@@ -219,10 +219,11 @@ def _at(ss: StateSpaceData, omega: float, fun) -> float:
     return float(fun(value))
 
 
-def sweep_disk_margin(ss: StateSpaceData, w: np.ndarray) -> float:
+def sweep_disk_margin(ss: StateSpaceData, w: np.ndarray, lw: np.ndarray | None = None) -> float:
     """Balanced disk margin 1 / max |S - 1/2| on the grid ``w`` (python-control's
-    ``disk_margins`` formula for a SISO loop; a test checks they agree)."""
-    s = 1 / (1 + response(ss, w))
+    ``disk_margins`` formula for a SISO loop; a test checks they agree); ``lw``: L on ``w``,
+    when the caller has it."""
+    s = 1 / (1 + (response(ss, w) if lw is None else lw))
     peak = float(np.max(np.abs(s - 0.5)))
     if not ss.is_discrete:
         d = float(ss.d[0, 0])
