@@ -25,8 +25,8 @@ import warnings
 
 import numpy as np
 from scipy.linalg import eig, matrix_balance
-from scipy.optimize import brentq, minimize_scalar
 
+from toolbox.analysis.brent import bounded_minimum, brent_root
 from toolbox.analysis.freqresp import FrequencyResponse
 from toolbox.analysis.loops import StateSpaceData
 from toolbox.errors import SolverError
@@ -141,11 +141,11 @@ def refine_root(fun, w0: float, top: float = math.inf) -> float | None:
         lo, hi = w0 * (1 - h), min(w0 * (1 + h), top)
         f_lo = fun(lo)
         if math.isfinite(f_lo) and f_lo * f0 <= 0:
-            return brentq(fun, lo, w0, xtol=lo * 1e-15, rtol=1e-15, maxiter=200)
+            return brent_root(fun, lo, w0, xtol=lo * 1e-15, rtol=1e-15, maxiter=200)
         if hi > w0:
             f_hi = fun(hi)
             if math.isfinite(f_hi) and f_hi * f0 <= 0:
-                return brentq(fun, w0, hi, xtol=w0 * 1e-15, rtol=1e-15, maxiter=200)
+                return brent_root(fun, w0, hi, xtol=w0 * 1e-15, rtol=1e-15, maxiter=200)
     return None
 
 
@@ -247,10 +247,9 @@ def peak_modulus(ss: StateSpaceData, grid: np.ndarray) -> tuple[float, float]:
         if 0 < best_w < top and 0 < j < len(w) - 1 and w[j] == best_w:
             lo, hi = float(w[j - 1]), float(w[j + 1])
             if 0 < lo < hi < math.inf:
-                res = minimize_scalar(lambda x: -abs(fr.scalar(x)), bounds=(lo, hi),
-                                      method="bounded", options={"xatol": lo * 1e-12})
-                if -res.fun > best:
-                    best, best_w = float(-res.fun), float(res.x)
+                x, fx = bounded_minimum(lambda x: -abs(fr.scalar(x)), lo, hi, lo * 1e-12)
+                if -fx > best:
+                    best, best_w = float(-fx), float(x)
     bal = balanced(ss)
     for _ in range(60):
         level = best * (1 + 4 * PEAK_RTOL)
@@ -271,10 +270,9 @@ def peak_modulus(ss: StateSpaceData, grid: np.ndarray) -> tuple[float, float]:
         best, best_w = float(tv[j]), float(trial[j])
     if 0 < best_w < top:
         lo, hi = best_w * (1 - 1e-3), min(best_w * (1 + 1e-3), top)
-        res = minimize_scalar(lambda x: -abs(fr.scalar(x)), bounds=(lo, hi), method="bounded",
-                              options={"xatol": lo * 1e-13})
-        if -res.fun > best:
-            best, best_w = float(-res.fun), float(res.x)
+        x, fx = bounded_minimum(lambda x: -abs(fr.scalar(x)), lo, hi, lo * 1e-13)
+        if -fx > best:
+            best, best_w = float(-fx), float(x)
     return best, best_w
 
 

@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import eigvals as generalized_eigvals
-from scipy.optimize import brentq, minimize_scalar
 
+from toolbox.analysis.brent import bounded_minimum, brent_root
 from toolbox.analysis.crossings import (
     ZERO_MAGNITUDE,
     PencilError,
@@ -454,10 +454,9 @@ def mimo_disk_margin(ss: StateSpaceData, omega: np.ndarray | None = None) -> tup
 
     best_w, best = w[k], mus[k]
     if hi > lo:
-        res = minimize_scalar(neg_mu, bounds=(lo, hi), method="bounded",
-                              options={"xatol": lo * 1e-10})
-        if -res.fun > best:
-            best_w, best = res.x, -res.fun
+        x, fx = bounded_minimum(neg_mu, lo, hi, lo * 1e-10)
+        if -fx > best:
+            best_w, best = x, -fx
     return (1 / best if best > 0 else math.inf), float(best_w)
 
 
@@ -484,7 +483,7 @@ def _roots(fun, w: np.ndarray, values: np.ndarray, top: float = math.inf) -> lis
     for i in idx:  # the grid's values are modal; the bracket is confirmed on ``fun`` (solves)
         f_lo, f_hi = fun(w[i]), fun(w[i + 1])
         if math.isfinite(f_lo) and math.isfinite(f_hi) and f_lo * f_hi <= 0:
-            out.append(brentq(fun, w[i], w[i + 1], xtol=w[i] * 1e-15, rtol=1e-15))
+            out.append(brent_root(fun, w[i], w[i + 1], xtol=w[i] * 1e-15, rtol=1e-15))
     out.extend(w[np.flatnonzero(values == 0)].tolist())
     return [x for x in out if 0 < x <= top]
 
