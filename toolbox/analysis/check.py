@@ -13,7 +13,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from toolbox.analysis.loops import Loop, StateSpaceData, design_loops
-from toolbox.analysis.margins import MarginSet, margins, mimo_disk_margin
+from toolbox.analysis.margins import (
+    MarginSet,
+    characteristic_frequencies,
+    frequency_grid,
+    margins,
+    mimo_disk_margin,
+)
 from toolbox.analysis.perturbed import (
     CommonMargins,
     closed_loop_unstable,
@@ -231,7 +237,8 @@ def _mimo(loop: Loop, left: LoopAnalysis, right: LoopAnalysis) -> LoopAnalysis:
     commons = []
     for basis, ss in (("continuous", loop.continuous_ss), ("implemented", loop.implemented_ss)):
         views = (left.margin_set(basis), right.margin_set(basis))
-        alpha, w_peak = mimo_disk_margin(ss)
+        corners = characteristic_frequencies(ss)  # the pencils once, for both grids
+        alpha, w_peak = mimo_disk_margin(ss, frequency_grid(ss, 100, frequencies=corners))
         worst = _worst(views)
         sets.append(replace(worst, disk_margin=alpha,
                             notes=(*worst.notes, "gain/phase/delay/modulus: worst loop-at-a-time "
@@ -239,7 +246,7 @@ def _mimo(loop: Loop, left: LoopAnalysis, right: LoopAnalysis) -> LoopAnalysis:
                                    "rad/s); common_*: both wheels perturbed together")))
         cm = common_margins(ss)
         commons.append(cm)
-        mimo = _mimo_check(ss, alpha)
+        mimo = _mimo_check(ss, alpha, frequency_grid(ss, 1000, frequencies=corners))
         checks.append(SelfCheck((*mimo.items, *common_check(ss, cm))))
     lat = (min(left.continuous.disk_margin, right.continuous.disk_margin),
            min(left.implemented.disk_margin, right.implemented.disk_margin))
@@ -330,8 +337,11 @@ def _worst(views: tuple[MarginSet, MarginSet]) -> MarginSet:
                    stable=a.stable and b.stable, unstable_poles=a.unstable_poles)
 
 
-def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
-    """Gains inside the multivariable disk, independently per loop, must keep it stable."""
+def _mimo_check(ss: StateSpaceData, alpha: float, dense: np.ndarray | None = None
+                ) -> SelfCheck:
+    """Gains inside the multivariable disk, independently per loop, must keep it stable;
+    ``dense``: a grid ten times denser than the margin's (default ``frequency_grid(ss,
+    1000)``)."""
     from toolbox.analysis.margins import is_stable
     from toolbox.analysis.stability import unstable_of
 
@@ -354,12 +364,11 @@ def _mimo_check(ss: StateSpaceData, alpha: float) -> SelfCheck:
                                f"independent loop gains in [{g_lo:.6g}, "
                                f"{g_hi:.6g}]: {'stable' if ok else 'UNSTABLE'}"))
     # sweep: a denser grid cannot find a larger mu (smaller margin) than the refined peak
-    from toolbox.analysis.margins import frequency_grid
-
-    dense, _ = mimo_disk_margin(ss, frequency_grid(ss, per_decade=1000))
-    ok = alpha <= dense * (1 + 1e-9) and dense - alpha <= 1e-3 * dense
+    grid = frequency_grid(ss, per_decade=1000) if dense is None else dense
+    swept, _ = mimo_disk_margin(ss, grid)
+    ok = alpha <= swept * (1 + 1e-9) and swept - alpha <= 1e-3 * swept
     items.append(CheckItem("multivariable disk margin (sweep)", ok,
-                           f"analytic {alpha:.6g}, dense sweep {dense:.6g}"))
+                           f"analytic {alpha:.6g}, dense sweep {swept:.6g}"))
     return SelfCheck(tuple(items))
 
 

@@ -198,11 +198,13 @@ def characteristic_frequencies(ss: StateSpaceData,
 
 
 def frequency_grid(ss: StateSpaceData, per_decade: int = 500, decades: float = 3.0,
-                   crossings: list[np.ndarray] | None = None) -> np.ndarray:
+                   crossings: list[np.ndarray] | None = None,
+                   frequencies: np.ndarray | None = None) -> np.ndarray:
     """Dense log grid spanning every corner (pole, zero) and every gain and phase crossover of
     the loop (square loops: of each diagonal element), ``decades`` beyond each side; discrete
-    loops end at Nyquist. For Bode and Nyquist plots and the margins' grid search."""
-    f = characteristic_frequencies(ss, crossings)
+    loops end at Nyquist. For Bode and Nyquist plots and the margins' grid search.
+    ``frequencies``: ``characteristic_frequencies(ss)``, when the caller has them."""
+    f = characteristic_frequencies(ss, crossings) if frequencies is None else frequencies
     top = math.pi / ss.dt if ss.is_discrete else None
     if f.size:
         lo, hi = f.min() / 10 ** decades, f.max() * 10 ** decades
