@@ -179,6 +179,50 @@ def test_compiled_and_interpreted_runs_are_bit_identical(seed_designs, monkeypat
     assert list(tmp_path.glob("*.so"))
 
 
+def test_a_cached_chunk_is_found_by_its_step_and_runs_as_a_fresh_one(seed_designs,
+                                                                        monkeypatch, tmp_path):
+    """A compiled chunk is cached under the step it runs (``chunk_key``): the second run loads
+    it without building the chunk, and gives the data of a run whose chunk is built and
+    interpreted (the oracle; equality, as compiled and interpreted runs are bit-identical).
+    Another builder source, or another step (another structure), is another file."""
+    from toolbox.sim import simulator
+    from toolbox.sim.simulator import ChunkRunner, chunk_key
+
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
+    design = seed_designs["diffdrive_trajectory"]
+    first = simulate(design.closed_loop(), design.simulation.duration)
+    built: list[tuple[bool, str]] = []
+    original = ChunkRunner.__init__
+
+    def spy(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        built.append((self.built, self.engine))
+
+    monkeypatch.setattr(ChunkRunner, "__init__", spy)
+    again = simulate(design.closed_loop(), design.simulation.duration)
+    slow = simulate(design.closed_loop(), design.simulation.duration, compiled=False)
+    compiled_ones = [b for b, engine in built if "compiled C" in engine]
+    assert compiled_ones and not any(compiled_ones)  # loaded, not built
+    assert "compiled C" in again.meta["engine"] and "_k" in again.meta["engine"]
+    np.testing.assert_array_equal(again.data, slow.data)
+    np.testing.assert_array_equal(first.data, slow.data)
+    other = seed_designs["ackermann_polar"]
+    files = {p.name for p in tmp_path.glob("closed_loop_run*_k*.so")}
+    simulate(other.closed_loop(), other.simulation.duration)
+    assert len({p.name for p in tmp_path.glob("closed_loop_run*_k*.so")}) > len(files)
+    monkeypatch.setattr(simulator, "_builder_source", lambda: "def build_chunk(): changed")
+    key_changed = chunk_key(_a_step(), 200)
+    monkeypatch.undo()
+    assert key_changed != chunk_key(_a_step(), 200)
+
+
+def _a_step():
+    import casadi as ca
+
+    z, ext, p = ca.SX.sym("z", 2), ca.SX.sym("ext", 1), ca.SX.sym("p", 1)
+    return ca.Function("step", [z, ext, p], [p * z + ext, z[0]])
+
+
 def test_a_fine_encoder_s_growing_count_is_not_divergence():
     # A 1e6-tick encoder passes 1e6 counts in one wheel revolution: counts, wheel angles and
     # positions grow in every healthy run, so only speeds and controller states are held to the

@@ -65,21 +65,46 @@ def cached_path(fn: ca.Function, level: str = "-O2") -> Path | None:
     return cache_dir() / f"{fn.name()}_{digest.hexdigest()[:20]}.so"
 
 
-def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
-                     ) -> tuple[ca.Function | None, str]:
+def keyed_path(name: str, key: str, level: str = "-O2") -> Path | None:
+    """Where the compiled function ``name`` that ``key`` determines is cached (``key``: text
+    that fixes the function completely, such as the serialisation of what it is built from
+    and the source of the code that builds it); None without a compiler. A cached function
+    is then found without building it first (``load_cached``)."""
+    cc = compiler()
+    if cc is None:
+        return None
+    digest = hashlib.sha256(key.encode())
+    digest.update(" ".join((cc, level, *FLAGS, ca.__version__)).encode())
+    return cache_dir() / f"{name}_k{digest.hexdigest()[:20]}.so"
+
+
+def load_cached(name: str, so_path: Path | None) -> tuple[ca.Function | None, str]:
+    """(the compiled function at ``so_path``, an account) or (None, "") when it is not there
+    or does not load (the caller then builds and compiles it)."""
+    if so_path is None or not so_path.exists():
+        return None, ""
+    try:
+        return ca.external(name, str(so_path)), f"compiled C ({so_path.name})"
+    except RuntimeError:
+        return None, ""
+
+
+def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0,
+                     so_path: Path | None = None) -> tuple[ca.Function | None, str]:
     """(compiled twin or None, a one-line account of what happened).
 
     ``level`` is the optimisation flag: large unrolled functions (the MPC's condensing)
-    compile several times faster at -O1 for a few per cent of speed.
+    compile several times faster at -O1 for a few per cent of speed. ``so_path``: where to
+    cache it (``keyed_path``); default: by the content of ``fn``.
     """
     cc = compiler()
     if cc is None:
         return None, "interpreted (no C compiler, or WMR_TOOLBOX_COMPILE=0)"
     flags = (level, *FLAGS)
-    so_path = cached_path(fn, level)
+    so_path = cached_path(fn, level) if so_path is None else so_path
     assert so_path is not None  # a compiler is present
     name = fn.name()
-    key = so_path.stem[len(name) + 1:]
+    key = so_path.stem[len(name) + 1:]  # the file's stem, also for a keyed path
     folder = so_path.parent
     if not so_path.exists():
         try:

@@ -8,6 +8,8 @@ command is held while the compiled loop runs the steps in between.
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -27,6 +29,35 @@ MAX_LOG_VALUES = 50_000_000
 DEFAULT_CHUNK = 200
 
 
+def build_chunk(step: ca.Function, m: int) -> ca.Function:
+    """``m`` steps of ``step`` (z, ext, p) -> (z_next, log) as one function of (z, ext, p):
+    the states after each step and the log rows, column by column."""
+    acc = step.mapaccum("run", m)
+    z = ca.MX.sym("z", step.size1_in(0))
+    ext = ca.MX.sym("ext", step.size1_in(1))
+    p = ca.MX.sym("p", step.size1_in(2))
+    outs = acc(z, ca.repmat(ext, 1, m), ca.repmat(p, 1, m))
+    return ca.Function(f"closed_loop_run{m}", [z, ext, p], outs)
+
+
+@functools.cache
+def _builder_source() -> str | None:
+    """The source of ``build_chunk``: part of a chunk's cache key, so that a change to how a
+    chunk is built never loads a chunk built the old way (None: no source to read)."""
+    try:
+        return inspect.getsource(build_chunk)
+    except (OSError, TypeError):
+        return None
+
+
+def chunk_key(step: ca.Function, m: int) -> str | None:
+    """Text that fixes ``build_chunk(step, m)`` completely: the step's serialisation (every
+    number of a design is an input, so designs of one structure share it), m, the builder's
+    source; None without that source (then the chunk is found by its own content)."""
+    source = _builder_source()
+    return None if source is None else f"{step.serialize()}\n{m}\n{source}"
+
+
 class ChunkRunner:
     """Runs ``m`` steps of a loop function in one call, through bound numpy buffers.
 
@@ -36,19 +67,29 @@ class ChunkRunner:
 
     def __init__(self, step: ca.Function, m: int, compile: bool = False) -> None:
         n_z, n_ext, n_p = step.size1_in(0), step.size1_in(1), step.size1_in(2)
-        acc = step.mapaccum("run", m)
-        z = ca.MX.sym("z", n_z)
-        ext = ca.MX.sym("ext", n_ext)
-        p = ca.MX.sym("p", n_p)
-        outs = acc(z, ca.repmat(ext, 1, m), ca.repmat(p, 1, m))
-        self.function = ca.Function(f"closed_loop_run{m}", [z, ext, p], outs)
-        self.engine = "interpreted (CasADi VM)"
+        function, engine = None, "interpreted (CasADi VM)"
+        so_path = None
         if compile:
-            from toolbox.compiled import compile_function
+            from toolbox import compiled
 
-            compiled, self.engine = compile_function(self.function)
-            if compiled is not None:
-                self.function = compiled
+            # found by the step it runs, not by its own content: building the chunk (a
+            # mapaccum, 5-20 ms) only to hash it cost more than most runs
+            key = chunk_key(step, m)
+            if key is not None:
+                so_path = compiled.keyed_path(f"closed_loop_run{m}", key)
+                loaded, account = compiled.load_cached(f"closed_loop_run{m}", so_path)
+                if loaded is not None:
+                    function, engine = loaded, account
+        self.built = function is None  # False: loaded from the cache, nothing was built
+        if function is None:
+            function = build_chunk(step, m)
+            if compile:
+                from toolbox.compiled import compile_function
+
+                twin, engine = compile_function(function, so_path=so_path)
+                function = twin if twin is not None else function
+        self.function = function
+        self.engine = engine
         self.m = m
         self.z_in = np.zeros(n_z)
         self.ext_in = np.zeros(n_ext)
