@@ -63,9 +63,10 @@ def cached_path(fn: ca.Function, level: str = "-O2", expand: bool = False) -> Pa
     version. With ``expand`` it is ``fn``'s own serialisation, not its expansion's: an MX
     function calling SX functions serialises each of them once, where its expansion holds
     every call's operations inlined (the MPC's line search: one rollout instead of two or
-    three, a third to a half of the bytes). The key cannot miss a change of what is compiled:
-    the expansion is a function of ``fn``'s content and of CasADi's version alone, and both
-    are in the key (with the word "expand", so the two kinds of twins never share a key)."""
+    three, 40-53 % of the bytes; its condensed QP data: 20-32 %). The key cannot miss a
+    change of what is compiled: the expansion is a function of ``fn``'s content and of
+    CasADi's version alone, and both are in the key (with the word "expand", so the two
+    kinds of twins never share a key)."""
     cc = compiler()
     if cc is None:
         return None

@@ -120,8 +120,8 @@ class CondensedQp:
         """``data`` as an MX function: its matrix operations as MX nodes, its per-element
         parts (the model's linearisation, J'J, the regularisation) as SX functions it calls.
         Its expansion holds the operations of the SX function built directly (a test
-        compares the serialisations); it builds in less time and serialises in a fifth of
-        the bytes, and the disk cache keys the compiled ``data`` by it
+        compares the serialisations); it builds in less time and serialises in a fifth to a
+        third of the bytes, and the disk cache keys the compiled ``data`` by it
         (``compiled.cached_path``), so a cached build never expands it."""
         ocp = self.ocp
         n_stage, nx = ocp.horizon, ocp.nx
