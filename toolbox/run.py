@@ -136,13 +136,15 @@ def check_cost(design: Design) -> float:
     margins), an MPC's build, the 2x2 wheel loop's analysis, a scenario's simulation."""
     sim = design.simulation
     steps = sim.duration / sim.dt * max(1, sim.substeps)
-    cost = 0.25 if design.kind == "diffdrive" else 0.05  # margins and self-checks
+    diffdrive = design.kind == "diffdrive"
+    cost = 0.2 if diffdrive else 0.04  # margins and self-checks
     req = design.requirements
     if req is not None and req.scenario is not None:
-        cost += steps * (2e-5 if design.controller == "mpc" else 2e-6)
-        cost += 0.5 if design.controller == "mpc" else 0.0
+        cost += steps * (1e-5 if design.controller == "mpc" else 1e-6)
+        cost += 0.15 if design.controller == "mpc" else 0.0  # the MPC's build, C cached
     if getattr(design, "robust", None) is not None and design.uncertainty is not None:
-        cost += design.uncertainty.samples * (steps * 5e-7 + 2e-3)
+        # per robot: its batched run, and its batched margins (the 2x2 loop's cost more)
+        cost += design.uncertainty.samples * (steps * 1.2e-7 + (1.5e-3 if diffdrive else 8e-4))
     return cost
 
 
@@ -155,6 +157,9 @@ def check_runs(designs: list[Design], jobs: int | None = None) -> list:
 
     jobs = available_cores() if jobs is None else jobs
     if jobs > 1 and any(getattr(d, "robust", None) is not None for d in designs):
-        import toolbox.robust.gate  # noqa: F401  # once here, not once per worker
+        # once here, not once per worker (the samples' inverse CDFs need scipy.special)
+        import scipy.special  # noqa: F401
+
+        import toolbox.robust.gate  # noqa: F401
     # designs whose loops are alike in one worker: it analyses them once (check.py's cache)
     return ordered_map(check_run, designs, jobs, cost=check_cost, group=analysis_key)
