@@ -103,3 +103,25 @@ def test_a_robot_with_unequal_wheels_is_not_mirrored(unit, value):
     points = np.array([1j, 10j, 100j])
     fl, fr = (FrequencyResponse(x).at_points(points)[:, 0, 0] for x in (left, right))
     assert not np.allclose(fl, fr, rtol=1e-6, atol=0)
+
+
+def test_a_crossover_far_below_the_sampling_rate_is_judged_within_its_rounding():
+    """The long campaign's robot 2952 (seed 1): the omega loop crosses over at 1.06e-8 rad/s
+    with dt = 4.2 ms (omega dt = 4.4e-11), where the realisation's A = I + dt A_delta carries
+    eps / (omega dt) of relative rounding; the refined phase margin and the sweep's value there
+    differed by 3e-6 deg and the self-check called it a disagreement. Within that rounding
+    (``selfcheck.rounding_near_one``) it holds; the same check at omega dt near 1 stays as
+    tight as before (1e-13 relative)."""
+    import numpy as np
+
+    from toolbox.analysis.margins import margins
+    from toolbox.analysis.selfcheck import rounding_near_one, self_check
+
+    rng = np.random.default_rng(1)
+    for _ in range(2952):
+        rng.random(N_UNITS)
+    ss = robot_from(list(rng.random(N_UNITS))).loops()["omega"].implemented_ss
+    m = margins(ss)
+    assert m.gain_crossover_rad_s * ss.dt < 1e-10
+    assert not self_check(ss, m).failures()
+    assert rounding_near_one(ss, 1 / ss.dt) == pytest.approx(1e-13)

@@ -263,6 +263,7 @@ def common_check(ss: StateSpaceData, cm: CommonMargins) -> list[CheckItem]:
         gain_bracket,
         pade_order_for,
         phase_beyond,
+        rounding_near_one,
     )
     from toolbox.analysis.stability import is_stable
 
@@ -310,7 +311,7 @@ def common_check(ss: StateSpaceData, cm: CommonMargins) -> list[CheckItem]:
                 phase, omega = cm.delay_crossing
                 gap = rotated_pole_gap(ss, phase, omega)
                 items.append(CheckItem("common delay margin (poles)",
-                                       gap <= 1e-5 + 1e-13 / (abs(omega) * ss.dt),
+                                       gap <= 1e-5 + rounding_near_one(ss, abs(omega)),
                                        f"{n_hi} samples exceed {MAX_DELAY_SAMPLES}; both wheels "
                                        f"rotated by {math.degrees(phase):.6g} deg: a pole "
                                        f"{gap:.2g} (relative) from {omega:.6g} rad/s"))

@@ -56,6 +56,9 @@ EXTREMUM_RTOL = 1e-6
 # Newton's polish recovers
 RESOLVED_OMEGA_DT = 1e-6
 PHASE_STEPS = 6  # rotations tried between 0 and 0.99 |PM|
+# a discrete loop's realisation holds A = I + dt A_delta to eps of 1: near z = 1 its response
+# carries about this / (omega dt) of relative rounding, whichever way it is evaluated
+Z_ONE_ROUNDING = 1e-13
 NO_CROSSING_ROTATIONS = 72
 
 
@@ -151,6 +154,16 @@ def sweep_grid(ss: StateSpaceData, per_decade: int = 1000) -> np.ndarray:
     return np.logspace(math.log10(low), math.log10(top), n)
 
 
+def rounding_near_one(ss: StateSpaceData, omega: float) -> float:
+    """Relative rounding of L at omega [rad/s] that a discrete realisation carries (0 for a
+    continuous loop): ``Z_ONE_ROUNDING / (omega dt)``, 1e-13 at omega dt = 1, 2e-3 at a
+    crossover 4e-11 of the sampling rate, where two evaluations of L differ in the sixth
+    digit of the phase."""
+    if not ss.is_discrete or omega <= 0:
+        return 0.0
+    return Z_ONE_ROUNDING / (omega * ss.dt)
+
+
 def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     w = sweep_grid(ss)
     lw = response(ss, w)
@@ -173,7 +186,8 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
         k = int(np.argmin(np.abs(w - m.gain_crossover_rad_s)))
         pm_sweep = float(np.remainder(np.degrees(np.angle(lw[k])), 360) - 180)
         slope = abs(np.degrees(np.angle(lw[min(k + 1, len(w) - 1)] / lw[max(k - 1, 0)])))
-        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= slope + 1e-6
+        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= slope + 1e-6 + \
+            math.degrees(rounding_near_one(ss, m.gain_crossover_rad_s))
         items.append(CheckItem("gain crossover (sweep)", ok,
                                f"analytic {m.gain_crossover_rad_s:.6g} rad/s, sweep {near:.6g}"))
         items.append(CheckItem("phase margin (sweep)", ok_pm,
@@ -182,8 +196,8 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
         k = int(np.argmin(np.abs(w - m.phase_crossover_rad_s)))
         gm_sweep = 1 / abs(lw[k])
         change = abs(math.log(abs(lw[min(k + 1, len(w) - 1)]) / abs(lw[max(k - 1, 0)])))
-        ok = abs(math.log(gm_sweep / m.gain_margin)) <= change + 1e-9 or \
-            m.phase_crossover_rad_s == 0
+        ok = abs(math.log(gm_sweep / m.gain_margin)) <= change + 1e-9 + \
+            rounding_near_one(ss, m.phase_crossover_rad_s) or m.phase_crossover_rad_s == 0
         items.append(CheckItem("gain margin (sweep)", ok,
                                f"analytic {m.gain_margin:.6g}, sweep {gm_sweep:.6g}"))
     # extrema: the analytic value must be attained where it says, and no grid point beyond it
@@ -299,7 +313,7 @@ def _phase_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     gap = float(np.min(np.abs(np.abs(poles.imag) - wc) + np.abs(poles.real))) / wc \
         if poles.size else math.inf
     # the closed-loop matrix near z = 1 carries eps / (omega dt) of rounding
-    on = gap <= 1e-5 + (1e-13 / (wc * ss.dt) if ss.is_discrete else 0.0)
+    on = gap <= 1e-5 + rounding_near_one(ss, wc)
     return [CheckItem("phase margin (poles)", s_in and not s_out and on,
                       f"lag up to {0.99 * math.degrees(pm):.6g} deg: {_word(s_in)}, "
                       f"{math.degrees(beyond):.6g} deg: {_word(s_out)}; at the margin a pole "
@@ -349,7 +363,7 @@ def _delay_by_rotation(ss: StateSpaceData, m: MarginSet, n_hi: int) -> CheckItem
     wk, lag = m.gain_crossovers[k], math.radians(m.phase_margins_deg[k] % 360)
     s = continuous_equivalent(rotated_matrix(ss, lag), ss.dt)
     gap = float(np.min(np.abs(s - 1j * wk))) / wk if s.size else math.inf
-    ok = gap <= 1e-5 + 1e-13 / (wk * ss.dt)
+    ok = gap <= 1e-5 + rounding_near_one(ss, wk)
     head = f"{n_hi} samples exceed {MAX_DELAY_SAMPLES} for z^-n; " \
         if n_hi > MAX_DELAY_SAMPLES else ""
     return CheckItem("delay margin (poles)", ok,
