@@ -56,8 +56,11 @@ class FrequencyResponse:
             if np.all(np.isfinite(lam)) and np.linalg.cond(vec) < MODAL_CONDITION:
                 self.modal = True
                 self.lam = lam
-                self.left = ss.c @ vec
-                self.right = np.linalg.solve(vec, ss.b.astype(complex))
+                left = ss.c @ vec
+                right = np.linalg.solve(vec, ss.b.astype(complex))
+                # residue of mode i in entry (p, m), as (modes, p * m): one product per call
+                self.residues = (left.T[:, :, None] * right[:, None, :]).reshape(
+                    self.n, left.shape[0] * right.shape[1])
         if len(_FACTORED) >= 256:
             _FACTORED.pop(next(iter(_FACTORED)))
         _FACTORED[id(ss)] = self  # only once factored: a failure is raised again next time
@@ -75,7 +78,7 @@ class FrequencyResponse:
         if self.modal and not exact:
             with np.errstate(all="ignore"):
                 inv = 1.0 / (v[:, None] - self.lam[None, :])
-            return np.einsum("pi,ki,im->kpm", self.left, inv, self.right) + ss.d[None]
+                return (inv @ self.residues).reshape(len(v), *ss.d.shape) + ss.d[None]
         t, left, right = self._triangular()
         n, k, inputs = self.n, len(v), right.shape[1]
         x = np.empty((n, k, inputs), dtype=complex)

@@ -297,25 +297,40 @@ def mimo_disk_margins(stack: LoopStack) -> np.ndarray:
     safe = np.where(ok[:, None, None], vec, np.eye(k_states)[None])
     left = stack.c @ safe                                      # (n, 2, k)
     right = np.linalg.solve(safe, stack.b.astype(complex))     # (n, k, 2)
+    # residues: mode i's share of entry (p, q), (n, k, 4): L at a point is one product
+    res = (left.transpose(0, 2, 1)[:, :, :, None] * right[:, :, None, :]).reshape(
+        n, k_states, 4)
     dt = stack.dt
 
+    def solved(lz, rows, z):  # samples without a modal form: resolvent solves
+        bad = ~ok[rows]
+        for lo in range(0, int(bad.sum()), 8192):
+            sel = np.flatnonzero(bad)[lo:lo + 8192]
+            r = rows[sel]
+            mats = z[sel, None, None] * np.eye(k_states)[None] - stack.a[r]
+            lz[sel] = stack.c[r] @ np.linalg.solve(mats, stack.b[r].astype(complex))
+        return lz
+
     def mu_at(rows, om):
-        shape = np.shape(om)
-        rows, om = np.ravel(rows), np.ravel(om)
+        """mu at (rows[i], om[i]) pairs (1-D)."""
         z = np.exp(1j * om * dt) if dt > 0 else 1j * om
         with np.errstate(all="ignore"):
             inv = 1.0 / (z[:, None] - lam[rows])  # (m, k)
-            lz = np.einsum("mpi,mi,miq->mpq", left[rows], inv, right[rows])
-            bad = ~ok[rows]
-            for lo in range(0, int(bad.sum()), 8192):
-                sel = np.flatnonzero(bad)[lo:lo + 8192]
-                r = rows[sel]
-                mats = z[sel, None, None] * np.eye(k_states)[None] - stack.a[r]
-                lz[sel] = stack.c[r] @ np.linalg.solve(mats, stack.b[r].astype(complex))
-            return _mu_of(lz + stack.d[rows]).reshape(shape)
+            lz = (inv[:, None, :] @ res[rows])[:, 0, :].reshape(-1, 2, 2)
+            return _mu_of(solved(lz, rows, z) + stack.d[rows])
+
+    def mu_grid(om):
+        """mu on each sample's grid row om (n, G): one batched product."""
+        z = np.exp(1j * om * dt) if dt > 0 else 1j * om
+        with np.errstate(all="ignore"):
+            inv = 1.0 / (z[:, :, None] - lam[:, None, :])  # (n, G, k)
+            lz = (inv @ res).reshape(-1, 2, 2)
+            rows = np.repeat(np.arange(n), om.shape[1])
+            lz = solved(lz, rows, z.ravel())
+            return _mu_of(lz + stack.d[rows]).reshape(om.shape)
 
     rows_all = np.arange(n)
-    mus = mu_at(np.broadcast_to(rows_all[:, None], w.shape), w)
+    mus = mu_grid(w)
     mus = np.where(np.isfinite(w), mus, -np.inf)
     k = np.argmax(mus, axis=1)
     best = mus[rows_all, k]
