@@ -140,3 +140,17 @@ def test_an_unstable_sample_is_flagged_as_check_flags_it(tmp_path):
     assert res["speed.implemented.stable"][0] == ref["speed.implemented.stable"].value > 0
     assert not res["speed.implemented.phase_margin_deg:ok"][0]
     assert res["speed.implemented.stable"][1] == 0
+
+
+def test_points_on_the_unit_circle_are_numpy_s_complex_exponential():
+    """``on_circle`` (cos and sin filled in place) against np.exp(1j theta), the oracle: the
+    same doubles (bit for bit) over angles from 1e-12 to 1e4 rad, both signs, and NaN/inf."""
+    from toolbox.robust.batched_margins import on_circle
+
+    rng = np.random.default_rng(2)
+    theta = np.concatenate([rng.choice([-1, 1], 4000) * 10 ** rng.uniform(-12, 4, 4000),
+                            [0.0, np.pi, np.nan, np.inf, -np.inf]]).reshape(5, -1)
+    with np.errstate(invalid="ignore"):  # inf: NaN either way
+        got, want = on_circle(theta), np.exp(1j * theta)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)
