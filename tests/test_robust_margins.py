@@ -154,3 +154,50 @@ def test_points_on_the_unit_circle_are_numpy_s_complex_exponential():
         got, want = on_circle(theta), np.exp(1j * theta)
     assert got.shape == want.shape
     np.testing.assert_array_equal(got, want)
+
+
+def _grids_row_by_row(lam, dt, per_decade, mimo=False):
+    """The oracle: each sample's grid as ``margins.frequency_grid`` forms it, np.logspace per
+    row, then the filtering of ``margins`` / ``mimo_disk_margin``."""
+    rows = []
+    for poles in lam:
+        if dt > 0:
+            nz = poles[np.abs(poles) > 0].astype(complex)
+            with np.errstate(divide="ignore"):
+                corners = np.abs(np.log(nz)) / dt
+            top = math.pi / dt
+        else:
+            corners, top = np.abs(poles), None
+        corners = corners[corners > 1e-9]
+        lo = (corners.min() if corners.size else 1.0) * 1e-3
+        hi = top if top is not None else (corners.max() if corners.size else 1.0) * 1e3
+        lo = min(lo, hi * 1e-6)
+        w = np.logspace(math.log10(lo), math.log10(hi),
+                        max(200, int(per_decade * math.log10(hi / lo))))
+        if dt > 0:
+            w = w[(w > 0) & (w <= math.pi / dt)] if mimo else \
+                np.append(w[(w > 0) & (w < math.pi / dt)], math.pi / dt)
+        else:
+            w = w[w > 0]
+        rows.append(w)
+    return rows
+
+
+@pytest.mark.parametrize("dt, mimo", [(0.0, False), (0.01, False), (0.002, True), (1e-4, False)])
+def test_the_stacked_grids_are_each_sample_s_logspace(dt, mimo):
+    """All samples' grids formed at once equal np.logspace per sample (bit for bit, the same
+    lengths), on poles from integrators (z = 1, s = 0) to fast and complex ones."""
+    from toolbox.robust.batched_margins import _grids
+
+    rng = np.random.default_rng(4)
+    n, k = 40, 5
+    s = -(10 ** rng.uniform(-4, 3, (n, k))) + 1j * rng.normal(size=(n, k)) * 10 ** rng.uniform(
+        -3, 2, (n, k))
+    s[::7, 0] = 0.0  # integrators
+    s[::5, :] = 0.0  # a sample with no corner at all
+    lam = np.exp(s * dt) if dt else s
+    grid, lengths = _grids(lam, dt, 500, mimo)
+    for i, row in enumerate(_grids_row_by_row(lam, dt, 500, mimo)):
+        assert lengths[i] == row.size
+        np.testing.assert_array_equal(grid[i, :row.size], row)
+        assert np.all(np.isnan(grid[i, row.size:]))

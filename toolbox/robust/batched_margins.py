@@ -56,39 +56,54 @@ def _grids(lam: np.ndarray, dt: float, per_decade: int, mimo: bool = False
     """Each sample's own grid, exactly ``margins.frequency_grid`` (and the filtering that
     ``margins``/``mimo_disk_margin`` apply to it), as rows of one array padded with NaN:
     (grids (n, G), lengths (n,)). The same grid per sample gives the same brackets and
-    endpoints as the one-loop analysis, so the refined values agree to rounding."""
+    endpoints as the one-loop analysis, so the refined values agree to rounding.
+
+    The rows are np.logspace's numbers, formed for all samples at once (its y = j step +
+    start, the end set to stop, 10 ** y); the scalars that size each row (ends, count) are
+    computed per sample with ``math``, as ``frequency_grid`` does (a test compares the rows
+    with np.logspace bit for bit)."""
     n = lam.shape[0]
-    rows = []
-    for i in range(n):
-        poles = lam[i]
+    with np.errstate(divide="ignore", invalid="ignore"):
         if dt > 0:
-            nz = poles[np.abs(poles) > 0].astype(complex)
-            with np.errstate(divide="ignore"):
-                corners = np.abs(np.log(nz)) / dt
-            top = math.pi / dt
+            nonzero = np.abs(lam) > 0
+            corners = np.where(nonzero, np.abs(np.log(np.where(nonzero, lam, 1.0)
+                                                      .astype(complex))) / dt, np.nan)
         else:
-            corners = np.abs(poles)
-            top = None
-        corners = corners[corners > 1e-9]
-        lo = (corners.min() if corners.size else 1.0) * 1e-3
-        hi = top if top is not None else (corners.max() if corners.size else 1.0) * 1e3
+            corners = np.abs(lam).astype(float)
+        corners = np.where(corners > 1e-9, corners, np.nan)
+        found = np.any(corners > 1e-9, axis=1)
+        c_min = np.where(found, np.nanmin(np.where(found[:, None], corners, 1.0), axis=1), 1.0)
+        c_max = np.where(found, np.nanmax(np.where(found[:, None], corners, 1.0), axis=1), 1.0)
+    top = math.pi / dt if dt > 0 else None
+    starts, steps, stops, counts = (np.empty(n) for _ in range(4))
+    for i in range(n):
+        lo = float(c_min[i]) * 1e-3
+        hi = top if top is not None else float(c_max[i]) * 1e3
         lo = min(lo, hi * 1e-6)
         count = max(200, int(per_decade * math.log10(hi / lo)))
-        w = np.logspace(math.log10(lo), math.log10(hi), count)
-        if dt > 0:
-            nyq = math.pi / dt
-            if mimo:
-                w = w[(w > 0) & (w <= nyq)]
-            else:
-                w = np.append(w[(w > 0) & (w < nyq)], nyq)
-        else:
-            w = w[w > 0]
-        rows.append(w)
-    lengths = np.array([r.size for r in rows])
-    grid = np.full((n, int(lengths.max())), np.nan)
-    for i, r in enumerate(rows):
-        grid[i, :r.size] = r
-    return grid, lengths
+        starts[i], stops[i], counts[i] = math.log10(lo), math.log10(hi), count
+        steps[i] = (stops[i] - starts[i]) / (count - 1)
+    width = int(counts.max())
+    j = np.arange(width, dtype=float)
+    y = j[None, :] * steps[:, None] + starts[:, None]
+    last = counts.astype(int) - 1
+    y[np.arange(n), last] = stops
+    y[j[None, :] > last[:, None]] = np.nan
+    w = np.power(10.0, y)
+    nyq = math.pi / dt if dt > 0 else math.inf
+    with np.errstate(invalid="ignore"):
+        keep = (w > 0) & ((w <= nyq) if mimo else (w < nyq))
+    if np.any(keep[:, 1:] & ~keep[:, :-1]):  # not a prefix (10 ** y underflowed to 0)
+        order = np.argsort(~keep, axis=1, kind="stable")
+        w, keep = np.take_along_axis(w, order, 1), np.take_along_axis(keep, order, 1)
+    lengths = keep.sum(axis=1)
+    w = np.where(keep, w, np.nan)
+    if dt > 0 and not mimo:  # z = -1 closes every row
+        w = np.concatenate([w, np.full((n, 1), np.nan)], axis=1)
+        w[np.arange(n), lengths] = nyq
+        lengths = lengths + 1
+    width = int(lengths.max())
+    return np.ascontiguousarray(w[:, :width]), lengths
 
 
 class _Modal:
@@ -140,10 +155,14 @@ class _Modal:
     def grid(self, w: np.ndarray) -> np.ndarray:
         """L on each sample's grid row w (n, G); NaN where the row is padded."""
         z = self.point(w)
-        out = np.zeros(w.shape, complex) + self.d[:, None]
+        out = np.empty(w.shape, complex)
+        out[:] = self.d[:, None]
+        term = np.empty(w.shape, complex)  # in place: the grid is the sweep's largest array
         with np.errstate(all="ignore"):
             for i in range(self.lam.shape[1]):
-                out = out + self.res[:, i, None] / (z - self.lam[:, i, None])
+                np.subtract(z, self.lam[:, i, None], out=term)
+                np.divide(self.res[:, i, None], term, out=term)
+                out += term
         for row in self.bad:
             ok = np.isfinite(w[row])
             out[row, ok] = self._solve(np.full(int(ok.sum()), row), z[row, ok])
