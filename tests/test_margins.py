@@ -471,3 +471,45 @@ def test_schur_evaluation_on_a_pole_is_infinite():
     out = FrequencyResponse(ss).at_points(np.array([0.0, 2.0j]))[:, 0, 0]
     assert np.isinf(out[0])
     assert out[1] == pytest.approx(1 / (2.0j) ** 2, rel=1e-14)
+
+
+@pytest.mark.parametrize("dt", [0.0, 0.02])
+@pytest.mark.parametrize("channels", [1, 2])
+def test_real_gain_crossings_on_the_symmetric_part_equal_the_full_kronecker_form(
+        dt, channels, monkeypatch):
+    """``boundary_crossings`` solves the real-gain Kronecker forms on their swap-symmetric part;
+    the oracle is the same search on the whole form (n^2 dimensions): the same crossings
+    (gain and |frequency| to 1e-9 relative) on random stable loops with an integrator, single
+    and 2x2, continuous and discrete. The basis is orthonormal and invariant: K U = U U^T K U."""
+    from toolbox.analysis import perturbed
+
+    rng = np.random.default_rng(21)
+    n = 4
+    u = perturbed.symmetric_basis(n)
+    assert np.allclose(u.T @ u, np.eye(n * (n + 1) // 2), atol=1e-15)
+    p = rng.normal(size=(n, n))
+    k = np.kron(p, np.eye(n)) + np.kron(np.eye(n), p)
+    assert np.allclose(k @ u, u @ (u.T @ k @ u), atol=1e-12)
+    seen = 0
+    for _ in range(200):
+        if seen == 6:
+            break
+        poles = np.array([0.0, *(-rng.uniform(0.2, 20, n - 1))])
+        a = np.diag(np.exp(poles * dt) if dt else poles) + 0.3 * np.triu(rng.normal(size=(n, n)), 1)
+        ss = StateSpaceData(a, rng.normal(size=(n, channels)), rng.normal(size=(channels, n)),
+                            np.zeros((channels, channels)), dt)
+        if perturbed.closed_loop_unstable(ss):
+            continue
+        fast = perturbed.boundary_crossings(ss, rotation=False)
+        with monkeypatch.context() as m:
+            m.setattr(perturbed, "symmetric_part", lambda coeffs, n: coeffs)
+            full = perturbed.boundary_crossings(ss, rotation=False)
+        if not full:
+            continue
+        seen += 1
+        assert len(fast) == len(full)
+        for x, y in zip(fast, full, strict=True):
+            assert x.gain == pytest.approx(y.gain, rel=1e-9)
+            # the pole or its mirror image: a real gain's crossings are deduplicated on |omega|
+            assert abs(abs(x.omega) - abs(y.omega)) <= 1e-9 * abs(y.omega) + 1e-12
+    assert seen == 6

@@ -11,7 +11,10 @@ the boundary makes a Kronecker form singular:
 - g = e^{-j phi} on the unit circle (a phase rotation): conj A_cl(g) = A_cl(1/g), so
   lambda_i + conj lambda_j = 0 (continuous) and lambda_i conj lambda_j = 1 (discrete) are
   polynomial in g after multiplying by g^K q(1/g) (K the degree).
-Each is a polynomial eigenvalue problem (companion linearisation, generalised eigenvalues).
+Each is a polynomial eigenvalue problem (companion linearisation, generalised eigenvalues). For
+real g the Kronecker forms commute with the swap x (x) y -> y (x) x, so their symmetric
+subspace (n (n + 1) / 2 of the n^2 dimensions) holds every pair i <= j and the problem is
+solved there: the same roots, an eighth of the QZ work (``symmetric_part``).
 Every root is checked on A_cl(g) itself (an eigenvalue on the boundary) and polished by Newton's
 method on det(I + g L(j omega)) = 0; the spurious roots of the Kronecker forms (pairs of
 distinct eigenvalues that mirror each other) fail that check.
@@ -53,6 +56,36 @@ class Crossing:
 
 
 # ---- matrix polynomials (ascending coefficient lists) ---------------------------------------
+_SYMMETRIC: dict[int, np.ndarray] = {}
+
+
+def symmetric_basis(n: int) -> np.ndarray:
+    """Orthonormal basis (n^2, n (n + 1) / 2) of the symmetric tensors: e_i (x) e_i, and
+    (e_i (x) e_j + e_j (x) e_i) / sqrt 2 for i < j (read-only; built once per n)."""
+    basis = _SYMMETRIC.get(n)
+    if basis is None:
+        basis = np.zeros((n * n, n * (n + 1) // 2))
+        col = 0
+        for i in range(n):
+            basis[i * n + i, col] = 1.0
+            col += 1
+            for j in range(i + 1, n):
+                basis[i * n + j, col] = basis[j * n + i, col] = math.sqrt(0.5)
+                col += 1
+        basis.flags.writeable = False
+        _SYMMETRIC[n] = basis
+    return basis
+
+
+def symmetric_part(coeffs: list[np.ndarray], n: int) -> list[np.ndarray]:
+    """U^T K_k U for a Kronecker-structured polynomial K(g) = sum g^k K_k that commutes with the
+    swap (real g): K(g) U = U (U^T K(g) U), so det K(g) vanishes exactly where the symmetric
+    part's determinant does (the antisymmetric part only repeats the pairs i < j)."""
+    u = symmetric_basis(n)
+    return [u.T @ k @ u for k in coeffs]
+
+
+
 def _trim(poly: list[np.ndarray]) -> list[np.ndarray]:
     while len(poly) > 1 and not np.any(poly[-1]):
         poly = poly[:-1]
@@ -249,7 +282,10 @@ def boundary_crossings(ss: StateSpaceData, rotation: bool) -> list[Crossing]:
     # balanced: the Kronecker forms square the spread of the entries (same closed loops: a
     # diagonal similarity, and a diagonal input/output scaling that commutes with g I)
     ss = balanced(ss)
-    roots = _polyeig(_boundary_polynomial(ss, rotation))
+    coeffs = _boundary_polynomial(ss, rotation)
+    if not rotation:  # real gains: the swap-symmetric part holds every root
+        coeffs = symmetric_part(coeffs, ss.a.shape[0])
+    roots = _polyeig(coeffs)
     if rotation:
         roots = roots[np.abs(np.log(np.abs(roots) + 1e-300)) <= ROOT_TOL]
         roots = roots / np.abs(roots)
