@@ -125,3 +125,23 @@ def test_a_crossover_far_below_the_sampling_rate_is_judged_within_its_rounding()
     assert m.gain_crossover_rad_s * ss.dt < 1e-10
     assert not self_check(ss, m).failures()
     assert rounding_near_one(ss, 1 / ss.dt) == pytest.approx(1e-13)
+
+
+def test_a_common_gain_crossing_at_nyquist_is_polished_on_the_gain():
+    """The campaign's robot 85 (seed 1): both wheels' common gain margin is a real pole at
+    z = -1 under g = 815.7. At Nyquist (and at 0) L is real, so the crossing is one real
+    equation in g; solved from the Kronecker root alone its residual was 1e-8, at the test's
+    edge, and the margin was lost (inf). Newton on g finds it: equal to the v loop's gain
+    margin (the oracle: both wheels scaled together scale v and omega alike) to 1e-9."""
+    import numpy as np
+
+    from toolbox.analysis.margins import margins
+    from toolbox.analysis.perturbed import common_margins
+
+    rng = np.random.default_rng(1)
+    for _ in range(85):
+        rng.random(N_UNITS)
+    loops = robot_from(list(rng.random(N_UNITS))).loops()
+    common = common_margins(loops["wheels"].implemented_ss).gain_margin
+    single = min(margins(loops[name].implemented_ss).gain_margin for name in ("v", "omega"))
+    assert common == pytest.approx(single, rel=1e-9)

@@ -245,7 +245,9 @@ def _polish(fr: FrequencyResponse, theta: float, omega: float, rotation: bool,
         return complex(math.cos(t), -math.sin(t)) if rotation else t
 
     if omega == 0 or (math.isfinite(top) and abs(abs(omega) - top) < 1e-9 * top):
-        return theta, omega  # a real crossing at 0 or at Nyquist: one real equation
+        # a real crossing at 0 or at Nyquist, where L is real: one real equation in the gain
+        # (a rotation there is 0 or pi, exact as it is)
+        return (theta if rotation else _polish_gain(fr, theta, omega)), omega
     t, w = theta, omega
     scale_t = 1.0 if rotation else abs(theta)
     f = _det(fr, g_of(t), w)
@@ -269,6 +271,29 @@ def _polish(fr: FrequencyResponse, theta: float, omega: float, rotation: bool,
     if not (abs(f) <= max(f0, 1e-12)) or moved or not (math.isfinite(t) and math.isfinite(w)):
         return theta, omega
     return t, w
+
+
+def _polish_gain(fr: FrequencyResponse, gain: float, omega: float) -> float:
+    """Newton on the real det(I + g L) = 0 in g alone (L real: omega at 0 or at Nyquist); the
+    start when it does not improve on it. Without it such a crossing's gain is the Kronecker
+    root's, which carries the pencil's rounding (4.6e-8 relative seen at Nyquist, beyond the
+    residual test)."""
+    g = gain
+    f = _det(fr, g, omega).real
+    f0 = abs(f)
+    for _ in range(12):
+        h = 1e-7 * abs(g)
+        slope = (_det(fr, g + h, omega).real - _det(fr, g - h, omega).real) / (2 * h)
+        if not (slope != 0 and math.isfinite(slope)):
+            break
+        step = -f / slope
+        g += step
+        f = _det(fr, g, omega).real
+        if abs(step) <= 1e-15 * abs(g):
+            break
+    if not (abs(f) <= f0 and math.isfinite(g)) or abs(g - gain) > 0.1 * abs(gain):
+        return gain
+    return g
 
 
 def boundary_crossings(ss: StateSpaceData, rotation: bool) -> list[Crossing]:
