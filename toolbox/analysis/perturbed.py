@@ -279,21 +279,26 @@ def _polish_gain(fr: FrequencyResponse, gain: float, omega: float) -> float:
     root's, which carries the pencil's rounding (4.6e-8 relative seen at Nyquist, beyond the
     residual test)."""
     g = gain
-    f = _det(fr, g, omega).real
+    with np.errstate(all="ignore"):
+        f = _det(fr, g, omega).real
+    if not math.isfinite(f):  # on a pole of L (an integrator at 0): nothing to polish
+        return gain
     f0 = abs(f)
     for _ in range(12):
         h = 1e-7 * abs(g)
-        slope = (_det(fr, g + h, omega).real - _det(fr, g - h, omega).real) / (2 * h)
+        with np.errstate(all="ignore"):
+            slope = (_det(fr, g + h, omega).real - _det(fr, g - h, omega).real) / (2 * h)
         if not (slope != 0 and math.isfinite(slope)):
             break
         step = -f / slope
         g += step
-        f = _det(fr, g, omega).real
+        with np.errstate(all="ignore"):
+            f = _det(fr, g, omega).real
         if abs(step) <= 1e-15 * abs(g):
             break
     if not (abs(f) <= f0 and math.isfinite(g)) or abs(g - gain) > 0.1 * abs(gain):
         return gain
-    return g
+    return float(g)
 
 
 def boundary_crossings(ss: StateSpaceData, rotation: bool) -> list[Crossing]:
