@@ -145,3 +145,19 @@ def test_a_common_gain_crossing_at_nyquist_is_polished_on_the_gain():
     common = common_margins(loops["wheels"].implemented_ss).gain_margin
     single = min(margins(loops[name].implemented_ss).gain_margin for name in ("v", "omega"))
     assert common == pytest.approx(single, rel=1e-9)
+
+
+def test_a_sideways_centre_of_mass_is_not_a_mirror_image():
+    """``DiffDriveParams.mirrored`` swaps every left/right value and negates the sideways
+    offset: mirrored twice is the robot itself, and an offset of 1 cm alone (equal wheels)
+    keeps ``check`` from taking the right wheel's analysis from the left's."""
+    from toolbox.analysis.loops import mirror_symmetric
+
+    robot = robot_from([0.5] * N_UNITS)
+    true = robot.true.with_values(traction_radius_right=0.9 * robot.true.traction_radius_left)
+    assert true.mirrored().mirrored() == true
+    assert true.mirrored().traction_radius_left == true.traction_radius_right
+    assert mirror_symmetric(robot.true, robot.nominal)
+    off = robot.true.with_values(com_offset_y=0.01)
+    assert off.mirrored().com_offset_y == -0.01
+    assert not mirror_symmetric(off, robot.nominal)

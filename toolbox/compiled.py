@@ -67,13 +67,9 @@ def cached_path(fn: ca.Function, level: str = "-O2", expand: bool = False) -> Pa
     change of what is compiled: the expansion is a function of ``fn``'s content and of
     CasADi's version alone, and both are in the key (with the word "expand", so the two
     kinds of twins never share a key)."""
-    cc = compiler()
-    if cc is None:
+    if compiler() is None:  # before serialising fn: nothing will be compiled
         return None
-    digest = _content_hash(fn)
-    recipe = ("expand",) if expand else ()
-    digest.update(" ".join((cc, level, *FLAGS, ca.__version__, *recipe)).encode())
-    return cache_dir() / f"{fn.name()}_{digest.hexdigest()[:20]}.so"
+    return _cache_file(f"{fn.name()}_", _content_hash(fn), level, ("expand",) if expand else ())
 
 
 def keyed_path(name: str, key: str, level: str = "-O2") -> Path | None:
@@ -81,12 +77,18 @@ def keyed_path(name: str, key: str, level: str = "-O2") -> Path | None:
     that fixes the function completely, such as the serialisation of what it is built from
     and the source of the code that builds it); None without a compiler. A cached function
     is then found without building it first (``load_cached``)."""
+    return _cache_file(f"{name}_k", hashlib.sha256(key.encode()), level)
+
+
+def _cache_file(prefix: str, digest: hashlib._Hash, level: str, recipe: tuple[str, ...] = ()
+                ) -> Path | None:
+    """The cache file ``prefix`` + the digest of the content (``digest``, fed on here with the
+    compiler, the flags, CasADi's version and ``recipe``); None without a compiler."""
     cc = compiler()
     if cc is None:
         return None
-    digest = hashlib.sha256(key.encode())
-    digest.update(" ".join((cc, level, *FLAGS, ca.__version__)).encode())
-    return cache_dir() / f"{name}_k{digest.hexdigest()[:20]}.so"
+    digest.update(" ".join((cc, level, *FLAGS, ca.__version__, *recipe)).encode())
+    return cache_dir() / f"{prefix}{digest.hexdigest()[:20]}.so"
 
 
 def load_cached(name: str, so_path: Path | None) -> tuple[ca.Function | None, str]:

@@ -262,13 +262,10 @@ def design_loops(design: Design, gains: PIDGains | None = None) -> dict[str, Loo
 
 
 def mirror_symmetric(true, nominal) -> bool:
-    """Whether swapping the wheels maps the robot onto itself (equal left and right radii, true
-    and nominal, and no sideways centre-of-mass offset): then the right wheel's loop, with the
-    left one closed, is the left's with the right closed (omega -> -omega), the same L."""
-    return (true.traction_radius_left == true.traction_radius_right
-            and true.encoder_radius_left == true.encoder_radius_right
-            and nominal.encoder_radius_left == nominal.encoder_radius_right
-            and true.com_offset_y == 0)
+    """Whether swapping the wheels maps the robot onto itself, true and nominal
+    (``DiffDriveParams.mirrored``): then the right wheel's loop, with the left one closed, is
+    the left's with the right closed (omega -> -omega), the same L."""
+    return true == true.mirrored() and nominal == nominal.mirrored()
 
 
 def loop_of(design: Design, name: str, gains: PIDGains | None = None) -> Loop:

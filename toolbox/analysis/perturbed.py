@@ -26,6 +26,7 @@ for the simultaneous margins of the 2x2 wheel loop (both wheels perturbed togeth
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -56,24 +57,19 @@ class Crossing:
 
 
 # ---- matrix polynomials (ascending coefficient lists) ---------------------------------------
-_SYMMETRIC: dict[int, np.ndarray] = {}
-
-
+@functools.cache
 def symmetric_basis(n: int) -> np.ndarray:
     """Orthonormal basis (n^2, n (n + 1) / 2) of the symmetric tensors: e_i (x) e_i, and
     (e_i (x) e_j + e_j (x) e_i) / sqrt 2 for i < j (read-only; built once per n)."""
-    basis = _SYMMETRIC.get(n)
-    if basis is None:
-        basis = np.zeros((n * n, n * (n + 1) // 2))
-        col = 0
-        for i in range(n):
-            basis[i * n + i, col] = 1.0
+    basis = np.zeros((n * n, n * (n + 1) // 2))
+    col = 0
+    for i in range(n):
+        basis[i * n + i, col] = 1.0
+        col += 1
+        for j in range(i + 1, n):
+            basis[i * n + j, col] = basis[j * n + i, col] = math.sqrt(0.5)
             col += 1
-            for j in range(i + 1, n):
-                basis[i * n + j, col] = basis[j * n + i, col] = math.sqrt(0.5)
-                col += 1
-        basis.flags.writeable = False
-        _SYMMETRIC[n] = basis
+    basis.flags.writeable = False
     return basis
 
 

@@ -117,6 +117,16 @@ class DiffDriveParams:
     def with_values(self, **changes: float) -> DiffDriveParams:
         return replace(self, **changes)
 
+    def mirrored(self) -> DiffDriveParams:
+        """The robot seen in a mirror through its axis of motion: every ``*_left`` value
+        swapped with its ``*_right`` one, the sideways centre-of-mass offset negated."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        swapped = {name: values[name[:-5] + "_right"] if name.endswith("_left") else
+                   values[name[:-6] + "_left"] if name.endswith("_right") else value
+                   for name, value in values.items()}
+        swapped["com_offset_y"] = -self.com_offset_y
+        return replace(self, **swapped)
+
 
 GRAVITY = 9.80665  # m/s^2, standard gravity
 OPTIONAL_DIFF = ("inertia", "com_offset_x", "com_offset_y", "radius_load_sensitivity")

@@ -67,8 +67,7 @@ class ChunkRunner:
 
     def __init__(self, step: ca.Function, m: int, compile: bool = False) -> None:
         n_z, n_ext, n_p = step.size1_in(0), step.size1_in(1), step.size1_in(2)
-        function, engine = None, "interpreted (CasADi VM)"
-        so_path = None
+        function, engine, so_path = None, "interpreted (CasADi VM)", None
         if compile:
             from toolbox import compiled
 
@@ -77,16 +76,13 @@ class ChunkRunner:
             key = chunk_key(step, m)
             if key is not None:
                 so_path = compiled.keyed_path(f"closed_loop_run{m}", key)
-                loaded, account = compiled.load_cached(f"closed_loop_run{m}", so_path)
-                if loaded is not None:
-                    function, engine = loaded, account
+                function, account = compiled.load_cached(f"closed_loop_run{m}", so_path)
+                engine = account if function is not None else engine
         self.built = function is None  # False: loaded from the cache, nothing was built
         if function is None:
             function = build_chunk(step, m)
             if compile:
-                from toolbox.compiled import compile_function
-
-                twin, engine = compile_function(function, so_path=so_path)
+                twin, engine = compiled.compile_function(function, so_path=so_path)
                 function = twin if twin is not None else function
         self.function = function
         self.engine = engine
