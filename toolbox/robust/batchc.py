@@ -236,9 +236,9 @@ class CompiledBatch:
         return z_out[:, :b0], logs[: self.n_pick, :b0], bad[:b0]
 
 
-def load(step: ca.Function, limits: np.ndarray) -> CompiledBatch | None:
-    """Generate, compile (cached on disk by content, as ``compiled.py``) and load;
-    ``limits``: the divergence limit of each state (``generate``).
+def compile_shared(source: str, prefix: str) -> ctypes.CDLL | None:
+    """C ``source`` compiled to a shared library (cached on disk by content, compiler and
+    flags, as ``compiled.py``) and loaded; None when no C compiler is there or it fails.
 
     ``WMR_TOOLBOX_COMPILE_SWEEP`` (when set) decides for sweeps instead of
     ``WMR_TOOLBOX_COMPILE``: a report's workers leave their short simulations interpreted but
@@ -256,20 +256,17 @@ def load(step: ca.Function, limits: np.ndarray) -> CompiledBatch | None:
         cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         return None
-    source = generate(step, limits)
-    if source is None:
-        return None
     flags = (*FLAGS, *_simd_flags())
     key = hashlib.sha256((source + " ".join((cc, *flags))).encode()).hexdigest()[:20]
     folder = cache_dir()
-    so_path = folder / f"robust_batch_{key}.so"
+    so_path = folder / f"{prefix}_{key}.so"
     if not so_path.exists():
         try:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
-                c_path = Path(tmp) / "robust_batch.c"
+                c_path = Path(tmp) / f"{prefix}.c"
                 c_path.write_text(source)
-                tmp_so = Path(tmp) / "robust_batch.so"
+                tmp_so = Path(tmp) / f"{prefix}.so"
                 proc = subprocess.run([cc, *flags, str(c_path), "-o", str(tmp_so), "-lm"],
                                       capture_output=True, text=True, timeout=600)
                 if proc.returncode != 0:
@@ -278,8 +275,19 @@ def load(step: ca.Function, limits: np.ndarray) -> CompiledBatch | None:
         except (OSError, subprocess.SubprocessError):
             return None
     try:
-        lib = ctypes.CDLL(str(so_path))
+        return ctypes.CDLL(str(so_path))
     except OSError:
         return None
+
+
+def load(step: ca.Function, limits: np.ndarray) -> CompiledBatch | None:
+    """Generate, compile (``compile_shared``) and load; ``limits``: the divergence limit of
+    each state (``generate``)."""
+    source = generate(step, limits)
+    if source is None:
+        return None
+    lib = compile_shared(source, "robust_batch")
+    if lib is None:
+        return None
     return CompiledBatch(lib, "robust_batch", step.nnz_in(0), step.nnz_in(1), step.nnz_out(1),
-                         f"batched C, {LANES} robots a vector ({so_path.name})")
+                         f"batched C, {LANES} robots a vector ({Path(lib._name).name})")

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from toolbox.analysis.margins import POLE_MAGNITUDE, STABILITY_TOL, mu2
+from toolbox.robust import gridc
 from toolbox.robust.batched_loops import LoopStack
 
 PER_DECADE = 500
@@ -152,20 +153,23 @@ class _Modal:
                 out[sel] = self._solve(rows[sel], z[sel])
         return out
 
-    def grid(self, w: np.ndarray) -> np.ndarray:
-        """L on each sample's grid row w (n, G); NaN where the row is padded."""
+    def grid(self, w: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """L on each sample's grid row w (n, G) (of the samples ``rows``, default all, w then
+        their rows); NaN where the row is padded."""
+        rows = np.arange(self.lam.shape[0]) if rows is None else rows
         z = self.point(w)
         out = np.empty(w.shape, complex)
-        out[:] = self.d[:, None]
+        out[:] = self.d[rows, None]
         term = np.empty(w.shape, complex)  # in place: the grid is the sweep's largest array
         with np.errstate(all="ignore"):
             for i in range(self.lam.shape[1]):
-                np.subtract(z, self.lam[:, i, None], out=term)
-                np.divide(self.res[:, i, None], term, out=term)
+                np.subtract(z, self.lam[rows, i, None], out=term)
+                np.divide(self.res[rows, i, None], term, out=term)
                 out += term
-        for row in self.bad:
-            ok = np.isfinite(w[row])
-            out[row, ok] = self._solve(np.full(int(ok.sum()), row), z[row, ok])
+        for at, row in enumerate(rows):
+            if not self.ok[row]:
+                ok = np.isfinite(w[at])
+                out[at, ok] = self._solve(np.full(int(ok.sum()), row), z[at, ok])
         return out
 
 
@@ -223,14 +227,60 @@ def _crossings(values: np.ndarray):
     return np.nonzero(hit)
 
 
-def _refined_min(fun_grid, fun, w, lengths, rows_all):
-    """Grid minimum of fun_grid (n, G) per row, refined on the neighbouring interval."""
-    k = np.nanargmin(fun_grid, axis=1)
-    best = fun_grid[rows_all, k]
+def _refined_min(fun, k, w, lengths, rows_all):
+    """fun's grid minimum per row (at index k) refined on the neighbouring interval."""
+    best = fun(rows_all, w[rows_all, k])
     lo = w[rows_all, np.maximum(k - 1, 0)]
     hi = w[rows_all, np.minimum(k + 1, lengths - 1)]
     val, _ = _golden(fun, rows_all, lo, hi)
     return np.where((hi > lo) & (val < best), val, best)
+
+
+def _scan(lw: np.ndarray, want: int) -> tuple[dict[int, tuple], np.ndarray, np.ndarray]:
+    """What the refinement needs from L on the grid rows lw (numpy; ``gridc`` computes the
+    same in one compiled pass): {kind: (rows, j)} (``gridc``'s kinds), argmin |1 + L| and
+    argmax |1/(1 + L) - 1/2| per row (0 for a row without a finite value)."""
+    events: dict[int, tuple] = {}
+    n = lw.shape[0]
+    amin = amax = np.zeros(n, dtype=int)
+    with np.errstate(all="ignore"):
+        mag = np.abs(lw)
+        if want & gridc.MAGNITUDE:
+            log_mag = np.log(mag)
+            events[0], events[1] = _crossings(log_mag), np.nonzero(log_mag == 0)
+        if want & gridc.IMAGINARY:
+            rel = lw.imag / mag
+            events[2], events[3] = _crossings(rel), np.nonzero(rel == 0)
+        if want & gridc.MODULUS:
+            mod = np.abs(1 + lw)
+            amin = np.argmin(np.where(np.isnan(mod), np.inf, mod), axis=1)
+        if want & gridc.DISK:
+            disk = np.abs(1 / (1 + lw) - 0.5)
+            amax = np.argmax(np.where(np.isnan(disk), -np.inf, disk), axis=1)
+    return events, amin, amax
+
+
+def _grid_events(modal: _Modal, w: np.ndarray, lengths: np.ndarray, want: int
+                 ) -> tuple[dict[int, tuple], np.ndarray, np.ndarray]:
+    """``_scan`` of every row: by ``gridc``'s compiled pass where it compiles (rows without a
+    modal form by numpy on their resolvent values), else by numpy on the whole grid."""
+    native = gridc.load()
+    if native is None:
+        return _scan(modal.grid(w), want)
+    raw, amin, amax = native(w, lengths, modal.dt, modal.lam, modal.res, modal.d, ~modal.ok,
+                             want)
+    events = {kind: (raw[raw[:, 2] == kind, 0].astype(np.intp),
+                     raw[raw[:, 2] == kind, 1].astype(np.intp)) for kind in range(4)}
+    amin, amax = np.maximum(amin, 0).astype(np.intp), np.maximum(amax, 0).astype(np.intp)
+    if modal.bad.size:
+        bad_events, bad_min, bad_max = _scan(modal.grid(w[modal.bad], modal.bad), want)
+        amin[modal.bad], amax[modal.bad] = bad_min, bad_max
+        for kind, (r, j) in bad_events.items():
+            r_all = np.concatenate([events[kind][0], modal.bad[r]])
+            j_all = np.concatenate([events[kind][1], j])
+            order = np.lexsort((j_all, r_all))  # row then index, as np.nonzero gives them
+            events[kind] = (r_all[order], j_all[order])
+    return events, amin, amax
 
 
 def siso_margins(stack: LoopStack, keys: frozenset[str] | None = None
@@ -244,7 +294,11 @@ def siso_margins(stack: LoopStack, keys: frozenset[str] | None = None
     modal = _Modal(stack)
     rows_all = np.arange(n)
     w, lengths = _grids(modal.lam, stack.dt, PER_DECADE)
-    lw = modal.grid(w)
+    want = ((gridc.MAGNITUDE if keys & {"phase_margin_deg", "delay_margin_s"} else 0)
+            | (gridc.IMAGINARY if "gain_margin_db" in keys else 0)
+            | (gridc.MODULUS if "modulus_margin" in keys else 0)
+            | (gridc.DISK if "disk_margin" in keys else 0))
+    events, amin, amax = _grid_events(modal, w, lengths, want)
     out = {key: np.full(n, math.inf) for key in MARGIN_FIELDS}
     out["stable"] = ok_stable.astype(float)
 
@@ -256,34 +310,31 @@ def siso_margins(stack: LoopStack, keys: frozenset[str] | None = None
         return v.imag / np.abs(v)
 
     with np.errstate(all="ignore"):
-        mag = np.abs(lw)
-        if keys & {"phase_margin_deg", "delay_margin_s"}:
-            _phase_and_delay(modal, lw, mag, w, n, out, log_mag)
+        if want & gridc.MAGNITUDE:
+            _phase_and_delay(modal, events, w, n, out, log_mag)
             if not stack.is_discrete:  # |L(j inf)| >= 1: no delay is tolerated (``margins``)
                 out["delay_margin_s"] = np.where(np.abs(modal.d) >= 1, 0.0,
                                                  out["delay_margin_s"])
-        if "gain_margin_db" in keys:
-            _gain(modal, lw, mag, w, lengths, n, rows_all, stack, out, imag_rel)
-        if "modulus_margin" in keys:
-            mm = _refined_min(np.abs(1 + lw), lambda rr, om: np.abs(1 + modal.at(rr, om)),
-                              w, lengths, rows_all)
+        if want & gridc.IMAGINARY:
+            _gain(modal, events, w, lengths, n, rows_all, stack, out, imag_rel)
+        if want & gridc.MODULUS:
+            mm = _refined_min(lambda rr, om: np.abs(1 + modal.at(rr, om)), amin, w, lengths,
+                              rows_all)
             if not stack.is_discrete:
                 mm = np.minimum(mm, np.abs(1 + modal.d.real))
             out["modulus_margin"] = mm
-        if "disk_margin" in keys:
-            peak = _refined_min(-np.abs(1 / (1 + lw) - 0.5),
-                                lambda rr, om: -np.abs(1 / (1 + modal.at(rr, om)) - 0.5),
-                                w, lengths, rows_all)
+        if want & gridc.DISK:
+            peak = _refined_min(lambda rr, om: -np.abs(1 / (1 + modal.at(rr, om)) - 0.5),
+                                amax, w, lengths, rows_all)
             if not stack.is_discrete:
                 peak = np.minimum(peak, -np.abs(1 / (1 + modal.d.real) - 0.5))
             out["disk_margin"] = np.where(peak < 0, 1 / -peak, math.inf)
     return out
 
 
-def _phase_and_delay(modal, lw, mag, w, n, out, log_mag) -> None:
+def _phase_and_delay(modal, events, w, n, out, log_mag) -> None:
     """Gain crossovers |L| = 1: the phase margin nearest 0 and the smallest delay margin."""
-    r, j = _crossings(np.log(mag))
-    exact_r, exact_j = np.nonzero(np.log(mag) == 0)
+    (r, j), (exact_r, exact_j) = events[0], events[1]
     wc = np.concatenate([_bisect(log_mag, r, w[r, j], w[r, j + 1]), w[exact_r, exact_j]])
     rc = np.concatenate([r, exact_r])
     pm = np.remainder(np.degrees(np.angle(modal.at(rc, wc))), 360.0) - 180.0
@@ -294,16 +345,14 @@ def _phase_and_delay(modal, lw, mag, w, n, out, log_mag) -> None:
     out["phase_margin_deg"], out["delay_margin_s"] = pm_best, dm
 
 
-def _gain(modal, lw, mag, w, lengths, n, rows_all, stack, out, imag_rel) -> None:
+def _gain(modal, events, w, lengths, n, rows_all, stack, out, imag_rel) -> None:
     """Phase crossovers (L real, negative, not at a pole): the gain margin nearest 0 dB."""
-    rel = lw.imag / mag
-    r, j = _crossings(rel)
-    exact_r, exact_j = np.nonzero(rel == 0)
+    (r, j), (exact_r, exact_j) = events[2], events[3]
     w180 = np.concatenate([_bisect(imag_rel, r, w[r, j], w[r, j + 1]),
                            w[exact_r, exact_j]])
     r180 = np.concatenate([r, exact_r])
     if stack.is_discrete:
-        last = lw[rows_all, lengths - 1]
+        last = modal.at(rows_all, w[rows_all, lengths - 1])
         nyq = (np.abs(last.imag) <= 1e-12 * np.abs(last)) & (last.real < 0)
         w180 = np.concatenate([w180, np.full(int(nyq.sum()), math.pi / stack.dt)])
         r180 = np.concatenate([r180, np.flatnonzero(nyq)])

@@ -1,0 +1,104 @@
+"""The compiled grid pass (``toolbox.robust.gridc``) against numpy's scan of L on the same
+grid (``batched_margins._scan``), the oracle: the same crossing intervals, exact zeros and
+extremum indices, on random loops of every size, continuous and discrete, with rows that have
+no modal form and rows whose |L| and phase cross many times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from toolbox.robust import gridc
+from toolbox.robust.batched_loops import LoopStack
+from toolbox.robust.batched_margins import PER_DECADE, _grid_events, _grids, _Modal, _scan
+
+ALL = gridc.MAGNITUDE | gridc.IMAGINARY | gridc.MODULUS | gridc.DISK
+
+native = gridc.load()
+needs_cc = pytest.mark.skipif(native is None, reason="no C compiler: numpy's scan is used")
+
+
+def _random_stack(rng, n: int, k: int, dt: float, jordan: bool = False) -> LoopStack:
+    """n random loops of k states: poles inside the boundary (some near it, lightly damped),
+    gains over six decades; ``jordan``: every third sample a defective (Jordan) A."""
+    a = np.empty((n, k, k))
+    for i in range(n):
+        if dt > 0:
+            radius = rng.uniform(0.2, 0.9999, k)
+            angle = rng.uniform(0, np.pi, k)
+            poles = radius * np.cos(angle)
+        else:
+            poles = -10.0 ** rng.uniform(-3, 3, k)
+        q = rng.normal(size=(k, k))
+        a[i] = q @ np.diag(poles) @ np.linalg.inv(q)
+        if jordan and i % 3 == 0:
+            a[i] = np.diag(np.full(k, poles[0])) + np.diag(np.ones(k - 1), 1)
+    b = rng.normal(size=(n, k, 1))
+    c = rng.normal(size=(n, 1, k)) * 10.0 ** rng.uniform(-3, 3, (n, 1, 1))
+    d = rng.normal(size=(n, 1, 1)) * rng.choice([0.0, 1.0], (n, 1, 1))
+    return LoopStack(a, b, c, d, dt)
+
+
+def _same(numpy_scan, compiled, lw) -> None:
+    """The same events; extremum indices whose values (numpy's, on lw) are equal to rounding:
+    the compiled pass compares squared magnitudes, so on a plateau flat to the last bits
+    it may pick another point of it (the value reported is refined from there)."""
+    (ev_a, min_a, max_a), (ev_b, min_b, max_b) = numpy_scan, compiled
+    for kind in range(4):
+        for x, y in zip(ev_a.get(kind, ((), ())), ev_b.get(kind, ((), ())), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=f"kind {kind}")
+    rows = np.arange(lw.shape[0])
+    with np.errstate(all="ignore"):
+        for ia, ib, values in ((min_a, min_b, np.abs(1 + lw)),
+                               (max_a, max_b, np.abs(1 / (1 + lw) - 0.5))):
+            va, vb = values[rows, ia], values[rows, ib]
+            close = (va == vb) | (np.abs(va - vb) <= 4e-16 * np.abs(va))
+            assert close.all(), (rows[~close], ia[~close], ib[~close], va[~close], vb[~close])
+            assert np.mean(ia == ib) > 0.9  # the same point but on plateaus
+
+
+@needs_cc
+@pytest.mark.parametrize("dt", [0.0, 1e-4, 0.01, 0.05])
+@pytest.mark.parametrize("k", [1, 2, 5, 9])
+def test_the_compiled_pass_finds_what_numpy_finds(dt, k):
+    rng = np.random.default_rng(int(dt * 1e4) * 10 + k)
+    stack = _random_stack(rng, 24, k, dt, jordan=k > 1)
+    modal = _Modal(stack)
+    w, lengths = _grids(modal.lam, dt, PER_DECADE)
+    found = 0
+    for want in (ALL, gridc.MAGNITUDE, gridc.IMAGINARY | gridc.DISK, gridc.MODULUS):
+        lw = modal.grid(w)
+        ref = _scan(lw, want)
+        got = _grid_events(modal, w, lengths, want)
+        _same(ref, got, lw)
+        found += sum(len(r) for r, _ in got[0].values())
+    if k > 1:
+        assert modal.bad.size, "the Jordan samples go by resolvent solves"
+    assert found > 0  # the test compares crossings, not only empty lists
+
+
+@needs_cc
+def test_many_crossings_outgrow_the_first_room():
+    """Lightly damped resonances all along the grid: more events than the first buffer holds
+    (it grows, nothing is dropped)."""
+    n, pairs = 6, 12
+    dt = 0.01
+    lam = np.concatenate([0.995 * np.exp(1j * np.linspace(0.1, 3.0, pairs)),
+                          0.995 * np.exp(-1j * np.linspace(0.1, 3.0, pairs))])
+    a = np.zeros((n, 2 * pairs, 2 * pairs), complex)
+    a[:] = np.diag(lam)
+    # a real realisation of the conjugate pairs: block rotations
+    blocks = np.zeros((2 * pairs, 2 * pairs))
+    for i, z in enumerate(lam[:pairs]):
+        blocks[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[z.real, -z.imag], [z.imag, z.real]]
+    stack = LoopStack(np.repeat(blocks[None], n, 0), np.ones((n, 2 * pairs, 1)),
+                      np.ones((n, 1, 2 * pairs)) * np.linspace(0.05, 5, n)[:, None, None],
+                      np.zeros((n, 1, 1)), dt)
+    modal = _Modal(stack)
+    w, lengths = _grids(modal.lam, dt, PER_DECADE)
+    raw, amin, amax = native(w, lengths, dt, modal.lam, modal.res, modal.d, ~modal.ok, ALL,
+                             cap=4)
+    assert len(raw) > 4 * n
+    lw = modal.grid(w)
+    events = {kind: (raw[raw[:, 2] == kind, 0], raw[raw[:, 2] == kind, 1]) for kind in range(4)}
+    _same(_scan(lw, ALL), (events, amin, amax), lw)

@@ -1,0 +1,179 @@
+"""The batched margins' grid pass in one compiled loop: where on each sample's grid the
+crossings and extrema lie, without forming L on the whole grid.
+
+``batched_margins`` evaluates L(e^{j w dt}) (or L(j w)) of n samples on grids of a few thousand
+points and scans the result several times (|L|, Im L / |L|, |1 + L|, |1/(1 + L) - 1/2|): each
+scan reads an (n, G) complex array far larger than the cache. Here one pass over each row
+evaluates the modal sum d + sum_i r_i / (z - lambda_i) point by point, in the same IEEE
+operations as numpy (its complex division, Smith's, written out) and reports only what the
+refinement needs: the grid intervals where log|L| or Im L changes sign, the points where
+either is exactly 0, and per row the first index of the least |1 + L| and of the largest
+|1/(1 + L) - 1/2|. Magnitudes are compared squared (the same order except within rounding of
+a tie; the values reported are computed again, by numpy, at the points found). Rows without a
+modal form are skipped (the caller evaluates them by resolvent solves). None from ``load``
+when no C compiler is there: ``batched_margins`` then scans numpy arrays (same indices,
+``tests/test_robust_margins.py``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+
+import numpy as np
+
+SOURCE = r"""
+#include <math.h>
+
+/* numpy's complex division (Smith's method, as umath's loops), on (ar, ai) / (br, bi) */
+static inline void cdiv(double ar, double ai, double br, double bi, double* qr, double* qi) {
+  double bra = fabs(br), bia = fabs(bi);
+  if (bra >= bia) {
+    if (bra == 0 && bia == 0) { *qr = ar / bra; *qi = ai / bra; return; }
+    double rat = bi / br, scl = 1.0 / (br + bi * rat);
+    *qr = (ar + ai * rat) * scl; *qi = (ai - ar * rat) * scl;
+  } else {
+    double rat = br / bi, scl = 1.0 / (bi + br * rat);
+    *qr = (ar * rat + ai) * scl; *qi = (ai * rat - ar) * scl;
+  }
+}
+
+/* the sign of log|L| (kind 0) and of Im L (kind 1): 2 where not finite */
+static inline int mag_sign(double lr, double li) {
+  if (!isfinite(lr) || !isfinite(li) || (lr == 0 && li == 0)) return 2;
+  double m2 = lr * lr + li * li;
+  return m2 > 1 ? 1 : (m2 < 1 ? -1 : 0);
+}
+static inline int imag_sign(double lr, double li) {
+  if (!isfinite(lr) || !isfinite(li) || (lr == 0 && li == 0)) return 2;
+  return li > 0 ? 1 : (li < 0 ? -1 : 0);
+}
+
+/* events[3 e .. 3 e + 2] = (row, j, kind): kind 0 log|L| changes sign between j and j + 1,
+   1 log|L| = 0 at j, 2 Im L changes sign, 3 Im L = 0 at j; want: 1 magnitude events, 2
+   imaginary-part events, 4 argmin |1 + L|, 8 argmax |1/(1 + L) - 1/2|. Returns the number of
+   events, or -1 when more than cap. */
+int grid_events(int n, int width, const double* w, const int* lengths, double dt, int k,
+                const double* lam, const double* res, const double* d,
+                const unsigned char* skip, int want, int cap, int* events,
+                int* argmin_mod, int* argmax_disk) {
+  int count = 0;
+  for (int r = 0; r < n; r++) {
+    argmin_mod[r] = -1; argmax_disk[r] = -1;
+    if (skip[r]) continue;
+    const double* lr_ = lam + 2 * (long)r * k;
+    const double* rr_ = res + 2 * (long)r * k;
+    double best_mod = 0, best_disk = 0;
+    int prev_m = 2, prev_i = 2;
+    for (int j = 0; j < lengths[r]; j++) {
+      double om = w[(long)r * width + j], zr, zi;
+      if (dt > 0) { double th = om * dt; zr = cos(th); zi = sin(th); }
+      else { zr = 0.0; zi = om; }
+      double sr = d[2 * r], si = d[2 * r + 1];
+      for (int i = 0; i < k; i++) {
+        double qr, qi;
+        cdiv(rr_[2 * i], rr_[2 * i + 1], zr - lr_[2 * i], zi - lr_[2 * i + 1], &qr, &qi);
+        sr += qr; si += qi;
+      }
+      if (want & 1) {
+        int s = mag_sign(sr, si);
+        if (s == 0) {
+          if (count >= cap) return -1;
+          events[3 * count] = r; events[3 * count + 1] = j; events[3 * count + 2] = 1; count++;
+        }
+        if (j > 0 && s != 2 && prev_m != 2 && s * prev_m < 0) {
+          if (count >= cap) return -1;
+          events[3 * count] = r; events[3 * count + 1] = j - 1; events[3 * count + 2] = 0;
+          count++;
+        }
+        prev_m = s;
+      }
+      if (want & 2) {
+        int s = imag_sign(sr, si);
+        if (s == 0) {
+          if (count >= cap) return -1;
+          events[3 * count] = r; events[3 * count + 1] = j; events[3 * count + 2] = 3; count++;
+        }
+        if (j > 0 && s != 2 && prev_i != 2 && s * prev_i < 0) {
+          if (count >= cap) return -1;
+          events[3 * count] = r; events[3 * count + 1] = j - 1; events[3 * count + 2] = 2;
+          count++;
+        }
+        prev_i = s;
+      }
+      if (want & 12) {
+        double ar = 1 + sr, ai = si;
+        if (want & 4) {
+          double m = ar * ar + ai * ai;
+          if (!isnan(m) && (argmin_mod[r] < 0 || m < best_mod)) {
+            best_mod = m; argmin_mod[r] = j;
+          }
+        }
+        if (want & 8) {
+          double qr, qi;
+          cdiv(1.0, 0.0, ar, ai, &qr, &qi);
+          qr -= 0.5;
+          double m = qr * qr + qi * qi;
+          if (!isnan(m) && (argmax_disk[r] < 0 || m > best_disk)) {
+            best_disk = m; argmax_disk[r] = j;
+          }
+        }
+      }
+    }
+  }
+  return count;
+}
+"""
+
+MAGNITUDE, IMAGINARY, MODULUS, DISK = 1, 2, 4, 8
+_INT = ctypes.POINTER(ctypes.c_int)
+_DBL = ctypes.POINTER(ctypes.c_double)
+_U8 = ctypes.POINTER(ctypes.c_ubyte)
+
+
+class GridEvents:
+    """The compiled grid pass (``load``)."""
+
+    def __init__(self, lib: ctypes.CDLL) -> None:
+        fn = lib.grid_events
+        fn.argtypes = [ctypes.c_int, ctypes.c_int, _DBL, _INT, ctypes.c_double, ctypes.c_int,
+                       _DBL, _DBL, _DBL, _U8, ctypes.c_int, ctypes.c_int, _INT, _INT, _INT]
+        fn.restype = ctypes.c_int
+        self._fn, self._lib = fn, lib
+
+    def __call__(self, w: np.ndarray, lengths: np.ndarray, dt: float, lam: np.ndarray,
+                 res: np.ndarray, d: np.ndarray, skip: np.ndarray, want: int,
+                 cap: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(events (e, 3) of (row, j, kind) in row-then-j order, argmin |1 + L| (n,),
+        argmax |1/(1 + L) - 1/2| (n,)), -1 for a row skipped or without a finite value;
+        w (n, G) each row's grid (the first lengths[i] entries), lam and res (n, k) the modes
+        and residues, d (n,) complex; ``cap``: the events room to start with."""
+        n, width = w.shape
+        k = lam.shape[1]
+        w = np.ascontiguousarray(w, dtype=float)
+        lengths = np.ascontiguousarray(lengths, dtype=np.intc)
+        lam = np.ascontiguousarray(lam, dtype=complex)
+        res = np.ascontiguousarray(res, dtype=complex)
+        d = np.ascontiguousarray(d, dtype=complex)
+        skip = np.ascontiguousarray(skip, dtype=np.ubyte)
+        amin, amax = np.empty(n, np.intc), np.empty(n, np.intc)
+        cap = 16 * n + 64 if cap is None else cap
+        while True:
+            events = np.empty((cap, 3), np.intc)
+            count = self._fn(n, width, w.ctypes.data_as(_DBL), lengths.ctypes.data_as(_INT),
+                             float(dt), k, lam.ctypes.data_as(_DBL), res.ctypes.data_as(_DBL),
+                             d.ctypes.data_as(_DBL), skip.ctypes.data_as(_U8), want, cap,
+                             events.ctypes.data_as(_INT), amin.ctypes.data_as(_INT),
+                             amax.ctypes.data_as(_INT))
+            if count >= 0:
+                return events[:count], amin, amax
+            cap *= 8  # a loop whose |L| or phase oscillates along its grid: room for all
+
+
+@functools.cache
+def load() -> GridEvents | None:
+    """The grid pass compiled (once per process; cached on disk by content), or None."""
+    from toolbox.robust.batchc import compile_shared
+
+    lib = compile_shared(SOURCE, "grid_events")
+    return GridEvents(lib) if lib is not None else None
