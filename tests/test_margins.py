@@ -473,6 +473,24 @@ def test_schur_evaluation_on_a_pole_is_infinite():
     assert out[1] == pytest.approx(1 / (2.0j) ** 2, rel=1e-14)
 
 
+def test_kron2_is_numpy_s_kron_bit_for_bit():
+    """The Kronecker forms' products (``perturbed.kron2``) against np.kron, the oracle: the
+    same entries exactly, real and complex, square, rectangular and 1 x 1."""
+    from toolbox.analysis.perturbed import kron2
+
+    rng = np.random.default_rng(5)
+    for shape_a, shape_b in [((1, 1), (3, 3)), ((3, 3), (1, 1)), ((4, 4), (4, 4)),
+                             ((2, 5), (3, 1)), ((6, 6), (2, 2))]:
+        for cplx in (False, True):
+            a = rng.normal(size=shape_a) * 10.0 ** rng.uniform(-200, 200, shape_a)
+            b = rng.normal(size=shape_b) + (1j * rng.normal(size=shape_b) if cplx else 0)
+            want = np.kron(a, b)
+            got = kron2(a, b)
+            assert got.shape == want.shape and got.dtype == want.dtype
+            assert np.array_equal(got, want)
+            assert np.array_equal(kron2(b, a), np.kron(b, a))
+
+
 @pytest.mark.parametrize("dt", [0.0, 0.02])
 @pytest.mark.parametrize("channels", [1, 2])
 def test_real_gain_crossings_on_the_symmetric_part_equal_the_full_kronecker_form(

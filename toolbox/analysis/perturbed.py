@@ -88,12 +88,20 @@ def _trim(poly: list[np.ndarray]) -> list[np.ndarray]:
     return poly
 
 
+def kron2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.kron of two matrices (the same products, bit for bit) as one broadcast product:
+    np.kron's general n-d path costs ~100 us of Python per call, and the Kronecker forms
+    take a few hundred such products per loop."""
+    return (a[:, None, :, None] * b[None, :, None, :]).reshape(a.shape[0] * b.shape[0],
+                                                                a.shape[1] * b.shape[1])
+
+
 def _kron(p: list[np.ndarray], q: list[np.ndarray]) -> list[np.ndarray]:
     out = [np.zeros((p[0].shape[0] * q[0].shape[0],) * 2, dtype=complex)
            for _ in range(len(p) + len(q) - 1)]
     for i, pi in enumerate(p):
         for j, qj in enumerate(q):
-            out[i + j] = out[i + j] + np.kron(pi, qj)
+            out[i + j] = out[i + j] + kron2(pi, qj)
     return out
 
 
