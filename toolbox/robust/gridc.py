@@ -49,6 +49,24 @@ static inline int imag_sign(double lr, double li) {
   return li > 0 ? 1 : (li < 0 ? -1 : 0);
 }
 
+/* records (r, j, kind + 1) where the sign s is 0 and (r, j - 1, kind) where it changed
+   from the previous point's (both finite); nonzero when the room (cap) is full */
+static inline int track(int s, int* prev, int r, int j, int kind, int* events, int* count,
+                        int cap) {
+  if (s == 0) {
+    if (*count >= cap) return 1;
+    events[3 * *count] = r; events[3 * *count + 1] = j; events[3 * *count + 2] = kind + 1;
+    (*count)++;
+  }
+  if (j > 0 && s != 2 && *prev != 2 && s * *prev < 0) {
+    if (*count >= cap) return 1;
+    events[3 * *count] = r; events[3 * *count + 1] = j - 1; events[3 * *count + 2] = kind;
+    (*count)++;
+  }
+  *prev = s;
+  return 0;
+}
+
 /* events[3 e .. 3 e + 2] = (row, j, kind): kind 0 log|L| changes sign between j and j + 1,
    1 log|L| = 0 at j, 2 Im L changes sign, 3 Im L = 0 at j; want: 1 magnitude events, 2
    imaginary-part events, 4 argmin |1 + L|, 8 argmax |1/(1 + L) - 1/2|. Returns the number of
@@ -75,32 +93,8 @@ int grid_events(int n, int width, const double* w, const int* lengths, double dt
         cdiv(rr_[2 * i], rr_[2 * i + 1], zr - lr_[2 * i], zi - lr_[2 * i + 1], &qr, &qi);
         sr += qr; si += qi;
       }
-      if (want & 1) {
-        int s = mag_sign(sr, si);
-        if (s == 0) {
-          if (count >= cap) return -1;
-          events[3 * count] = r; events[3 * count + 1] = j; events[3 * count + 2] = 1; count++;
-        }
-        if (j > 0 && s != 2 && prev_m != 2 && s * prev_m < 0) {
-          if (count >= cap) return -1;
-          events[3 * count] = r; events[3 * count + 1] = j - 1; events[3 * count + 2] = 0;
-          count++;
-        }
-        prev_m = s;
-      }
-      if (want & 2) {
-        int s = imag_sign(sr, si);
-        if (s == 0) {
-          if (count >= cap) return -1;
-          events[3 * count] = r; events[3 * count + 1] = j; events[3 * count + 2] = 3; count++;
-        }
-        if (j > 0 && s != 2 && prev_i != 2 && s * prev_i < 0) {
-          if (count >= cap) return -1;
-          events[3 * count] = r; events[3 * count + 1] = j - 1; events[3 * count + 2] = 2;
-          count++;
-        }
-        prev_i = s;
-      }
+      if ((want & 1) && track(mag_sign(sr, si), &prev_m, r, j, 0, events, &count, cap)) return -1;
+      if ((want & 2) && track(imag_sign(sr, si), &prev_i, r, j, 2, events, &count, cap)) return -1;
       if (want & 12) {
         double ar = 1 + sr, ai = si;
         if (want & 4) {
