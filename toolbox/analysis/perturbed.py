@@ -235,8 +235,8 @@ def _residual(fr: FrequencyResponse, g: complex, omega: float) -> float:
     return float(abs(det) / (1 + abs(g) * np.linalg.norm(lw, 2)) ** p)
 
 
-def _det(fr: FrequencyResponse, g: complex, omega: float) -> complex:
-    lw = fr.point(omega)
+def _det_of(lw: np.ndarray, g: complex) -> complex:
+    """det(I + g L) of one or two channels, L = lw at one frequency."""
     if lw.shape[0] == 1:
         return complex(1 + g * lw[0, 0])
     return complex((1 + g * lw[0, 0]) * (1 + g * lw[1, 1]) - g * g * lw[0, 1] * lw[1, 0])
@@ -254,19 +254,21 @@ def _polish(fr: FrequencyResponse, theta: float, omega: float, rotation: bool,
         return (theta if rotation else _polish_gain(fr, theta, omega)), omega
     t, w = theta, omega
     scale_t = 1.0 if rotation else abs(theta)
-    f = _det(fr, g_of(t), w)
+    lw = fr.point(w)  # L at the current frequency: the derivative in theta reuses it
+    f = _det_of(lw, g_of(t))
     f0 = abs(f)
     for _ in range(12):
         ht, hw = 1e-7 * scale_t, 1e-7 * abs(w)
-        ft = (_det(fr, g_of(t + ht), w) - _det(fr, g_of(t - ht), w)) / (2 * ht)
-        fw = (_det(fr, g_of(t), w + hw) - _det(fr, g_of(t), w - hw)) / (2 * hw)
+        ft = (_det_of(lw, g_of(t + ht)) - _det_of(lw, g_of(t - ht))) / (2 * ht)
+        fw = (_det_of(fr.point(w + hw), g_of(t)) - _det_of(fr.point(w - hw), g_of(t))) / (2 * hw)
         jac = np.array([[ft.real, fw.real], [ft.imag, fw.imag]])
         try:
             step = np.linalg.solve(jac, [-f.real, -f.imag])
         except np.linalg.LinAlgError:
             return theta, omega
         t, w = t + step[0], w + step[1]
-        f = _det(fr, g_of(t), w)
+        lw = fr.point(w)
+        f = _det_of(lw, g_of(t))
         if abs(step[0]) <= 1e-15 * scale_t and abs(step[1]) <= 1e-15 * abs(w):
             break
     # a Kronecker root blurred by clustered poles can lie 1e-3 off: Newton may travel that far
@@ -284,20 +286,21 @@ def _polish_gain(fr: FrequencyResponse, gain: float, omega: float) -> float:
     residual test)."""
     g = gain
     with np.errstate(all="ignore"):
-        f = _det(fr, g, omega).real
+        lw = fr.point(omega)  # one frequency throughout: L once
+        f = _det_of(lw, g).real
     if not math.isfinite(f):  # on a pole of L (an integrator at 0): nothing to polish
         return gain
     f0 = abs(f)
     for _ in range(12):
         h = 1e-7 * abs(g)
         with np.errstate(all="ignore"):
-            slope = (_det(fr, g + h, omega).real - _det(fr, g - h, omega).real) / (2 * h)
+            slope = (_det_of(lw, g + h).real - _det_of(lw, g - h).real) / (2 * h)
         if not (slope != 0 and math.isfinite(slope)):
             break
         step = -f / slope
         g += step
         with np.errstate(all="ignore"):
-            f = _det(fr, g, omega).real
+            f = _det_of(lw, g).real
         if abs(step) <= 1e-15 * abs(g):
             break
     if not (abs(f) <= f0 and math.isfinite(g)) or abs(g - gain) > 0.1 * abs(gain):
