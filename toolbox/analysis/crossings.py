@@ -45,6 +45,12 @@ PEAK_RTOL = 1e-10
 
 
 def balanced(ss: StateSpaceData) -> StateSpaceData:
+    """The same loop in a diagonally balanced realisation (``balance``), kept on ``ss``: the
+    same object each time, so that its frequency response is factored once too."""
+    return ss.balanced
+
+
+def balance(ss: StateSpaceData) -> StateSpaceData:
     """The same loop in a diagonally balanced realisation: [[A, b], [c, d]] balanced as one
     matrix, for better-conditioned eigenvalues. For one channel the input/output scaling
     cancels in L; for p channels L becomes T^-1 L T (T diagonal): the same eigenvalues of L

@@ -28,6 +28,7 @@ the robot), and python-control objects are made from it on demand.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -68,6 +69,14 @@ class StateSpaceData:
     @property
     def n_channels(self) -> int:
         return self.c.shape[0]
+
+    @cached_property
+    def balanced(self) -> StateSpaceData:
+        """The same loop diagonally balanced (``crossings.balanced``), computed once: the
+        crossing searches, the peak search and both Kronecker forms of a loop each ask."""
+        from toolbox.analysis.crossings import balance
+
+        return balance(self)
 
     def to_control(self, **names: object) -> ct.StateSpace:
         """python-control ``StateSpace``; ``names``: its ``name``, ``inputs``, ``outputs``."""
