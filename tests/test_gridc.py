@@ -102,3 +102,37 @@ def test_many_crossings_outgrow_the_first_room():
     lw = modal.grid(w)
     events = {kind: (raw[raw[:, 2] == kind, 0], raw[raw[:, 2] == kind, 1]) for kind in range(4)}
     _same(_scan(lw, ALL), (events, amin, amax), lw)
+
+
+def _random_mimo_stack(rng, n: int, k: int, dt: float) -> LoopStack:
+    """n random 2x2 loops of k states (every fourth sample defective: resolvent solves)."""
+    one = _random_stack(rng, n, k, dt, jordan=True)
+    b = rng.normal(size=(n, k, 2))
+    c = rng.normal(size=(n, 2, k)) * 10.0 ** rng.uniform(-2, 2, (n, 1, 1))
+    d = rng.normal(size=(n, 2, 2)) * rng.choice([0.0, 0.3], (n, 1, 1))
+    return LoopStack(one.a, b, c, d, dt)
+
+
+@needs_cc
+@pytest.mark.parametrize("dt", [0.0, 0.01])
+@pytest.mark.parametrize("k", [2, 6])
+def test_the_compiled_mu_scan_gives_numpy_s_disk_margins(dt, k, monkeypatch):
+    """The 2x2 disk margins with the grid's peak of mu found by the compiled pass against the
+    same margins with numpy's scan (the oracle): equal to rounding (a plateau flat to the last
+    bits may be entered at another of its points), and bit for bit on most samples. A margin
+    of 2 is mu -> 1/2 as L -> 0 (the limit at 0 or infinity): the plateau there is flat to
+    1e-9, and its local refinements from two of its points differ as much (the one-loop
+    comparison in test_robust_margins.py allows 1e-5 there)."""
+    from toolbox.robust.batched_margins import mimo_disk_margins
+
+    stack = _random_mimo_stack(np.random.default_rng(7 + k), 24, k, dt)
+    got = mimo_disk_margins(stack)
+    monkeypatch.setattr(gridc, "load", lambda: None)
+    want = mimo_disk_margins(stack)
+    finite = np.isfinite(want)
+    assert finite.sum() > 12  # the test compares margins, not only infinities
+    np.testing.assert_array_equal(np.isfinite(got), finite)
+    plateau = finite & (np.abs(want - 2) < 1e-6)
+    np.testing.assert_allclose(got[finite & ~plateau], want[finite & ~plateau], rtol=1e-12)
+    np.testing.assert_allclose(got[plateau], want[plateau], atol=1e-5)
+    assert np.mean(got == want) > 0.8

@@ -396,21 +396,32 @@ def mimo_disk_margins(stack: LoopStack) -> np.ndarray:
             lz = (inv[:, None, :] @ res[rows])[:, 0, :].reshape(-1, 2, 2)
             return _mu_of(solved(lz, rows, z) + stack.d[rows])
 
-    def mu_grid(om):
-        """mu on each sample's grid row om (n, G): one batched product."""
+    def mu_grid(om, rows):
+        """mu on the grid rows om (m, G) of the samples ``rows``: one batched product."""
         z = on_circle(om * dt) if dt > 0 else 1j * om
         with np.errstate(all="ignore"):
-            inv = 1.0 / (z[:, :, None] - lam[:, None, :])  # (n, G, k)
-            lz = (inv @ res).reshape(-1, 2, 2)
-            rows = np.repeat(np.arange(n), om.shape[1])
-            lz = solved(lz, rows, z.ravel())
-            return _mu_of(lz + stack.d[rows]).reshape(om.shape)
+            inv = 1.0 / (z[:, :, None] - lam[rows, None, :])  # (m, G, k)
+            lz = (inv @ res[rows]).reshape(-1, 2, 2)
+            each = np.repeat(rows, om.shape[1])
+            lz = solved(lz, each, z.ravel())
+            return _mu_of(lz + stack.d[each]).reshape(om.shape)
+
+    def argmax(rows):  # numpy's scan of the grid rows (``gridc`` compiles it)
+        return np.argmax(np.where(np.isfinite(w[rows]), mu_grid(w[rows], rows), -np.inf),
+                         axis=1)
 
     rows_all = np.arange(n)
-    mus = mu_grid(w)
-    mus = np.where(np.isfinite(w), mus, -np.inf)
-    k = np.argmax(mus, axis=1)
-    best = mus[rows_all, k]
+    native = gridc.load()
+    if native is None:
+        k = argmax(rows_all)
+    else:
+        k = native.mu_argmax(w, lengths, dt, lam, res, stack.d.reshape(n, 4), ~ok).astype(
+            np.intp)
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            k[bad] = argmax(bad)
+    with np.errstate(all="ignore"):
+        best = mu_at(rows_all, w[rows_all, k])
     lo = w[rows_all, np.maximum(k - 1, 0)]
     hi = w[rows_all, np.minimum(k + 1, lengths - 1)]
     val, _ = _golden(lambda rr, om: -mu_at(rr, om), rows_all, lo, hi)

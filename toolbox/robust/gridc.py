@@ -10,9 +10,10 @@ refinement needs: the grid intervals where log|L| or Im L changes sign, the poin
 either is exactly 0, and per row the first index of the least |1 + L| and of the largest
 |1/(1 + L) - 1/2|. Magnitudes are compared squared (the same order except within rounding of
 a tie; the values reported are computed again, by numpy, at the points found). Rows without a
-modal form are skipped (the caller evaluates them by resolvent solves). None from ``load``
-when no C compiler is there: ``batched_margins`` then scans numpy arrays (same indices,
-``tests/test_robust_margins.py``).
+modal form are skipped (the caller evaluates them by resolvent solves). ``mu_argmax`` does the
+same for the 2x2 loops' disk margins: per row, the first index of the largest mu(S - I/2).
+None from ``load`` when no C compiler is there: ``batched_margins`` then scans numpy arrays
+(the same indices but on plateaus flat to rounding, ``tests/test_gridc.py``).
 """
 
 from __future__ import annotations
@@ -117,6 +118,68 @@ int grid_events(int n, int width, const double* w, const int* lengths, double dt
   }
   return count;
 }
+
+static inline void cmul(double ar, double ai, double br, double bi, double* pr, double* pi) {
+  *pr = ar * br - ai * bi; *pi = ar * bi + ai * br;
+}
+
+/* mu(S - I/2) of a 2x2 loop response L = (l[0] l[1]; l[2] l[3]) (interleaved complex), S =
+   (I + L)^-1 in closed form, mu for two scalar blocks (``margins.mu2``) */
+static double mu_of(const double* l) {
+  double ar = 1 + l[0], ai = l[1], br = l[2], bi = l[3], cr = l[4], ci = l[5];
+  double dr = 1 + l[6], di = l[7], pr, pi, qr, qi, detr, deti;
+  cmul(ar, ai, dr, di, &pr, &pi);
+  cmul(br, bi, cr, ci, &qr, &qi);
+  detr = pr - qr; deti = pi - qi;
+  double m00r, m00i, m01r, m01i, m10r, m10i, m11r, m11i;
+  cdiv(dr, di, detr, deti, &m00r, &m00i); m00r -= 0.5;
+  cdiv(-br, -bi, detr, deti, &m01r, &m01i);
+  cdiv(-cr, -ci, detr, deti, &m10r, &m10i);
+  cdiv(ar, ai, detr, deti, &m11r, &m11i); m11r -= 0.5;
+  double xr, xi, yr, yi;
+  cmul(m01r, m01i, m10r, m10i, &xr, &xi);
+  double f = m00r * m00r + m00i * m00i + m11r * m11r + m11i * m11i + 2 * hypot(xr, xi);
+  cmul(m00r, m00i, m11r, m11i, &yr, &yi);
+  double det = hypot(yr - xr, yi - xi);
+  double disc = f * f - 4 * det * det;
+  return sqrt((f + sqrt(disc > 0 ? disc : 0.0)) / 2);
+}
+
+/* argmax[r]: the first index of the largest mu(S - I/2) on row r's grid (the first NaN if
+   there is one, as numpy's argmax), -1 for a row skipped; res (n, k, 4) and d (n, 4) complex,
+   entries (0,0), (0,1), (1,0), (1,1) */
+int grid_mu(int n, int width, const double* w, const int* lengths, double dt, int k,
+            const double* lam, const double* res, const double* d,
+            const unsigned char* skip, int* argmax) {
+  for (int r = 0; r < n; r++) {
+    argmax[r] = -1;
+    if (skip[r]) continue;
+    const double* lr_ = lam + 2 * (long)r * k;
+    const double* rr_ = res + 8 * (long)r * k;
+    double best = 0;
+    int nan_seen = 0;
+    for (int j = 0; j < lengths[r] && !nan_seen; j++) {
+      double om = w[(long)r * width + j], zr, zi;
+      if (dt > 0) { double th = om * dt; zr = cos(th); zi = sin(th); }
+      else { zr = 0.0; zi = om; }
+      double l[8];
+      for (int q = 0; q < 8; q++) l[q] = d[8 * r + q];
+      for (int i = 0; i < k; i++) {
+        double vr, vi;
+        cdiv(1.0, 0.0, zr - lr_[2 * i], zi - lr_[2 * i + 1], &vr, &vi);
+        for (int q = 0; q < 4; q++) {
+          double tr, ti;
+          cmul(vr, vi, rr_[8 * i + 2 * q], rr_[8 * i + 2 * q + 1], &tr, &ti);
+          l[2 * q] += tr; l[2 * q + 1] += ti;
+        }
+      }
+      double mu = mu_of(l);
+      if (isnan(mu)) { argmax[r] = j; nan_seen = 1; }
+      else if (argmax[r] < 0 || mu > best) { best = mu; argmax[r] = j; }
+    }
+  }
+  return 0;
+}
 """
 
 MAGNITUDE, IMAGINARY, MODULUS, DISK = 1, 2, 4, 8
@@ -133,7 +196,30 @@ class GridEvents:
         fn.argtypes = [ctypes.c_int, ctypes.c_int, _DBL, _INT, ctypes.c_double, ctypes.c_int,
                        _DBL, _DBL, _DBL, _U8, ctypes.c_int, ctypes.c_int, _INT, _INT, _INT]
         fn.restype = ctypes.c_int
-        self._fn, self._lib = fn, lib
+        mu = lib.grid_mu
+        mu.argtypes = [ctypes.c_int, ctypes.c_int, _DBL, _INT, ctypes.c_double, ctypes.c_int,
+                       _DBL, _DBL, _DBL, _U8, _INT]
+        mu.restype = ctypes.c_int
+        self._fn, self._mu, self._lib = fn, mu, lib
+
+    def mu_argmax(self, w: np.ndarray, lengths: np.ndarray, dt: float, lam: np.ndarray,
+                  res: np.ndarray, d: np.ndarray, skip: np.ndarray) -> np.ndarray:
+        """Per row, the grid index of the largest mu(S - I/2) of a 2x2 loop (-1 for a row
+        skipped): lam (n, k) modes, res (n, k, 4) their residues in entries (0,0), (0,1),
+        (1,0), (1,1), d (n, 4)."""
+        n, width = w.shape
+        k = lam.shape[1]
+        w = np.ascontiguousarray(w, dtype=float)
+        lengths = np.ascontiguousarray(lengths, dtype=np.intc)
+        lam = np.ascontiguousarray(lam, dtype=complex)
+        res = np.ascontiguousarray(res, dtype=complex)
+        d = np.ascontiguousarray(d, dtype=complex)
+        skip = np.ascontiguousarray(skip, dtype=np.ubyte)
+        out = np.empty(n, np.intc)
+        self._mu(n, width, w.ctypes.data_as(_DBL), lengths.ctypes.data_as(_INT), float(dt), k,
+                 lam.ctypes.data_as(_DBL), res.ctypes.data_as(_DBL), d.ctypes.data_as(_DBL),
+                 skip.ctypes.data_as(_U8), out.ctypes.data_as(_INT))
+        return out
 
     def __call__(self, w: np.ndarray, lengths: np.ndarray, dt: float, lam: np.ndarray,
                  res: np.ndarray, d: np.ndarray, skip: np.ndarray, want: int,
