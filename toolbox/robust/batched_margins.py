@@ -89,22 +89,23 @@ def _grids(lam: np.ndarray, dt: float, per_decade: int, mimo: bool = False
     y = j[None, :] * steps[:, None] + starts[:, None]
     last = counts.astype(int) - 1
     y[np.arange(n), last] = stops
-    y[j[None, :] > last[:, None]] = np.nan
-    w = np.power(10.0, y)
+    w = np.power(10.0, y)  # a row's entries beyond its count are not read
     nyq = math.pi / dt if dt > 0 else math.inf
-    with np.errstate(invalid="ignore"):
-        keep = (w > 0) & ((w <= nyq) if mimo else (w < nyq))
-    if np.any(keep[:, 1:] & ~keep[:, :-1]):  # not a prefix (10 ** y underflowed to 0)
-        order = np.argsort(~keep, axis=1, kind="stable")
-        w, keep = np.take_along_axis(w, order, 1), np.take_along_axis(keep, order, 1)
-    lengths = keep.sum(axis=1)
-    w = np.where(keep, w, np.nan)
-    if dt > 0 and not mimo:  # z = -1 closes every row
-        w = np.concatenate([w, np.full((n, 1), np.nan)], axis=1)
-        w[np.arange(n), lengths] = nyq
+    # each row increases: the kept part (w > 0 and below Nyquist, as the one-loop analysis
+    # filters) is one slice of it, found by bisection; 10 ** y underflowing to 0 only at its
+    # start
+    side = "right" if mimo else "left"  # w <= nyq (mimo) or w < nyq
+    first = [int(np.searchsorted(w[i, :last[i] + 1], 0.0, "right")) for i in range(n)]
+    ends = [int(np.searchsorted(w[i, :last[i] + 1], nyq, side)) for i in range(n)]
+    lengths = np.array([e - f for f, e in zip(first, ends, strict=True)], dtype=int)
+    close = dt > 0 and not mimo  # z = -1 closes every row
+    out = np.full((n, int(lengths.max()) + close), np.nan)
+    for i in range(n):
+        out[i, :lengths[i]] = w[i, first[i]:ends[i]]
+    if close:
+        out[np.arange(n), lengths] = nyq
         lengths = lengths + 1
-    width = int(lengths.max())
-    return np.ascontiguousarray(w[:, :width]), lengths
+    return out, lengths
 
 
 class _Modal:
