@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> int:
             t_old, r_old = margins_time(stacks, False)
             new.append(t_new)
             old.append(t_old)
-        same = all(np.array_equal(a[k], b[k]) for a, b in zip(r_new, r_old, strict=True)
-                   for k in a)
+        same = all(np.array_equal(a[k], b[k], equal_nan=True)
+                   for a, b in zip(r_new, r_old, strict=True) for k in a)
         robots = sum(stack.n for stack, _ in stacks)
         med_new, med_old = statistics.median(new), statistics.median(old)
         print(f"{path:46s} {robots:6d} {1e3 * med_new:12.0f} {1e3 * min(new):7.0f} "

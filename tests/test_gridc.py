@@ -39,7 +39,7 @@ def _random_stack(rng, n: int, k: int, dt: float, jordan: bool = False) -> LoopS
     return LoopStack(a, b, c, d, dt)
 
 
-def _same(numpy_scan, compiled, lw) -> None:
+def _same(numpy_scan, compiled, lw, agree: float = 0.9) -> None:
     """The same events; extremum indices whose values (numpy's, on lw) are equal to rounding:
     the compiled pass compares squared magnitudes, so on a plateau flat to the last bits
     it may pick another point of it (the value reported is refined from there)."""
@@ -54,7 +54,7 @@ def _same(numpy_scan, compiled, lw) -> None:
             va, vb = values[rows, ia], values[rows, ib]
             close = (va == vb) | (np.abs(va - vb) <= 4e-16 * np.abs(va))
             assert close.all(), (rows[~close], ia[~close], ib[~close], va[~close], vb[~close])
-            assert np.mean(ia == ib) > 0.9  # the same point but on plateaus
+            assert np.mean(ia == ib) >= agree  # the same point but on plateaus
 
 
 @needs_cc
@@ -136,3 +136,106 @@ def test_the_compiled_mu_scan_gives_numpy_s_disk_margins(dt, k, monkeypatch):
     np.testing.assert_allclose(got[finite & ~plateau], want[finite & ~plateau], rtol=1e-12)
     np.testing.assert_allclose(got[plateau], want[plateau], atol=1e-5)
     assert np.mean(got == want) > 0.8
+
+
+def _scan_input(w, dt, lam, res, d):
+    """L on the grid rows as ``_Modal.grid`` forms it (the numpy scan's input)."""
+    from toolbox.robust.batched_margins import on_circle
+
+    z = on_circle(w * dt) if dt > 0 else 1j * w
+    out = np.empty(w.shape, complex)
+    out[:] = d[:, None]
+    with np.errstate(all="ignore"):
+        for i in range(lam.shape[1]):
+            out += res[:, i, None] / (z - lam[:, i, None])
+    return out
+
+
+def _exactly_on_the_grid(w, dt):
+    """A pole at the grid point w exactly as the pass forms z there (z - pole = 0)."""
+    th = w * dt
+    return complex(np.cos(th), np.sin(th)) if dt > 0 else 1j * w
+
+
+@needs_cc
+@pytest.mark.parametrize("dt", [0.0, 0.01])
+def test_exact_zeros_and_poles_on_the_grid_as_numpy_has_them(dt):
+    """Rows where |L| = 1 and Im L = 0 exactly at every point (L = d), where Im L = 0 only, and
+    where a pole sits exactly on a grid point (L not finite there): the compiled pass reports
+    the same events and extremum indices as numpy's scan of the same L."""
+    g = 801
+    # 1.0 on the grid exactly (the last row's 1 + L = 0 there)
+    row = np.concatenate([np.logspace(-2, -0.01, 400), [1.0], np.logspace(0.01, 2, 400)])
+    w = np.tile(row, (5, 1))
+    lengths = np.full(5, g)
+    pole = _exactly_on_the_grid(w[0, 300], dt)
+    lam = np.array([[0.5, 0.2], [0.5, 0.2], [pole, np.conj(pole)], [pole, np.conj(pole)],
+                    [0.0, 0.5]])
+    if dt == 0:
+        lam[:2] = -lam[:2]
+    else:
+        lam[4] = [1.0, 0.5]  # an integrator at z = 1
+    res = np.array([[0, 0], [0, 0], [1.0, 1.0], [0.3 + 2j, 0.3 - 2j], [-1j, 0.0]])
+    d = np.array([1.0, 0.5, 0.0, -0.2, 0.0], dtype=complex)
+    lw = _scan_input(w, dt, lam, res, d)
+    assert not np.isfinite(lw[2:4, 300]).any()  # the poles are on the grid
+    if dt == 0:
+        assert lw[4, 400] == -1  # L = -j / (j omega) = -1 at omega = 1: 1 + L = 0
+    raw, amin, amax = native(w, lengths, dt, lam, res, d, np.zeros(5, bool), ALL)
+    events = {kind: (raw[raw[:, 2] == kind, 0], raw[raw[:, 2] == kind, 1]) for kind in range(4)}
+    ref = _scan(lw, ALL)
+    _same(ref, (events, amin, amax), lw, agree=0.75)  # a third row is a plateau at 1/2
+    assert np.sum(events[1][0] == 0) == g and np.sum(events[3][0] == 0) == g  # |L| = 1, real
+    assert np.sum(events[1][0] == 1) == 0 and np.sum(events[3][0] == 1) == g  # real only
+    if dt == 0:
+        assert amax[4] == 400  # |1/(1 + L) - 1/2| is infinite there
+
+
+@needs_cc
+@pytest.mark.parametrize("dt", [0.0, 0.01])
+def test_the_mu_peak_skips_a_pole_on_the_grid_as_the_one_loop_analysis(dt):
+    """mu(S - I/2) is NaN where an open-loop pole sits exactly on a grid point; it counts as 0
+    there (``margins.mimo_disk_margin`` does so), so the peak is the largest elsewhere, as
+    numpy's scan of the same L finds it (first index of the largest value)."""
+    from toolbox.robust.batched_margins import _mu_of
+
+    g = 801
+    n = 3
+    w = np.tile(np.logspace(-2, 2, g), (n, 1))
+    lengths = np.full(n, g)
+    rng = np.random.default_rng(3)
+    at = np.array([300, 0, 650])  # the first point too: a NaN there must not hold the peak
+    lam = np.array([[p, np.conj(p), -0.5 if dt == 0 else 0.5]
+                    for p in (_exactly_on_the_grid(w[0, j], dt) for j in at)])
+    res = rng.normal(size=(n, 3, 4)) + 1j * rng.normal(size=(n, 3, 4))
+    res[:, 1] = np.conj(res[:, 0])
+    d = rng.normal(size=(n, 4)) * 0.1 + 0j
+    ls = np.stack([_scan_input(w, dt, lam, res[:, :, q], d[:, q]) for q in range(4)], axis=-1)
+    with np.errstate(all="ignore"):
+        mus = _mu_of(ls.reshape(n, g, 2, 2))
+    rows = np.arange(n)
+    assert np.isnan(mus[rows, at]).all()  # the poles are on the grid
+    want = np.argmax(np.nan_to_num(mus, nan=0.0), axis=1)
+    got = native.mu_argmax(w, lengths, dt, lam, res, d, np.zeros(n, bool))
+    np.testing.assert_allclose(mus[rows, got], mus[rows, want], rtol=4e-16)
+    assert (got != at).all()
+
+
+@needs_cc
+def test_compiling_turned_off_scans_with_numpy_to_the_same_margins(monkeypatch):
+    """``WMR_TOOLBOX_COMPILE_SWEEP=0`` (or ``WMR_TOOLBOX_COMPILE=0``) leaves the pass to numpy,
+    read at each call (not only at the first); the margins agree with the compiled pass's."""
+    from toolbox.robust.batched_margins import siso_margins
+
+    stack = _random_stack(np.random.default_rng(12), 24, 4, 0.01, jordan=True)
+    compiled = siso_margins(stack)
+    for name in ("WMR_TOOLBOX_COMPILE_SWEEP", "WMR_TOOLBOX_COMPILE"):
+        with monkeypatch.context() as m:
+            m.setenv(name, "0")
+            m.delenv("WMR_TOOLBOX_COMPILE_SWEEP" if name == "WMR_TOOLBOX_COMPILE" else "_",
+                     raising=False)
+            assert gridc.load() is None
+            scanned = siso_margins(stack)
+        for key, value in compiled.items():
+            np.testing.assert_allclose(scanned[key], value, rtol=1e-12, err_msg=key)
+    assert gridc.load() is not None

@@ -236,24 +236,31 @@ class CompiledBatch:
         return z_out[:, :b0], logs[: self.n_pick, :b0], bad[:b0]
 
 
-def compile_shared(source: str, prefix: str) -> ctypes.CDLL | None:
-    """C ``source`` compiled to a shared library (cached on disk by content, compiler and
-    flags, as ``compiled.py``) and loaded; None when no C compiler is there or it fails.
+def sweep_compiler() -> str | None:
+    """The C compiler for the sweeps' code, or None (compiling turned off, or none there).
 
     ``WMR_TOOLBOX_COMPILE_SWEEP`` (when set) decides for sweeps instead of
     ``WMR_TOOLBOX_COMPILE``: a report's workers leave their short simulations interpreted but
     keep the sweeps compiled."""
     import shutil
 
-    from toolbox.compiled import cache_dir, compiler
+    from toolbox.compiled import compiler
 
     choice = os.environ.get("WMR_TOOLBOX_COMPILE_SWEEP")
     if choice is None:
-        cc = compiler()
-    elif choice == "0":
-        cc = None
-    else:
-        cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+        return compiler()
+    if choice == "0":
+        return None
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CDLL | None:
+    """C ``source`` compiled by ``cc`` (default ``sweep_compiler()``) to a shared library
+    (cached on disk by content, compiler and flags, as ``compiled.py``) and loaded; None when
+    no C compiler is there or it fails."""
+    from toolbox.compiled import cache_dir
+
+    cc = sweep_compiler() if cc is None else cc
     if cc is None:
         return None
     flags = (*FLAGS, *_simd_flags())

@@ -89,7 +89,8 @@ def _grids(lam: np.ndarray, dt: float, per_decade: int, mimo: bool = False
     y = j[None, :] * steps[:, None] + starts[:, None]
     last = counts.astype(int) - 1
     y[np.arange(n), last] = stops
-    w = np.power(10.0, y)  # a row's entries beyond its count are not read
+    with np.errstate(over="ignore"):  # a short row's tail may overflow: it is not read
+        w = np.power(10.0, y)
     nyq = math.pi / dt if dt > 0 else math.inf
     # each row increases: the kept part (w > 0 and below Nyquist, as the one-loop analysis
     # filters) is one slice of it, found by bisection; 10 ** y underflowing to 0 only at its
@@ -407,9 +408,10 @@ def mimo_disk_margins(stack: LoopStack) -> np.ndarray:
             lz = solved(lz, each, z.ravel())
             return _mu_of(lz + stack.d[each]).reshape(om.shape)
 
-    def argmax(rows):  # numpy's scan of the grid rows (``gridc`` compiles it)
-        return np.argmax(np.where(np.isfinite(w[rows]), mu_grid(w[rows], rows), -np.inf),
-                         axis=1)
+    def argmax(rows):  # numpy's scan of the grid rows (``gridc`` compiles it); a NaN (an
+        # open-loop pole on the grid) counts as 0, as ``margins.mimo_disk_margin`` counts it
+        mus = np.nan_to_num(mu_grid(w[rows], rows), nan=0.0)
+        return np.argmax(np.where(np.isfinite(w[rows]), mus, -np.inf), axis=1)
 
     rows_all = np.arange(n)
     native = gridc.load()
@@ -421,6 +423,8 @@ def mimo_disk_margins(stack: LoopStack) -> np.ndarray:
         bad = np.flatnonzero(~ok)
         if bad.size:
             k[bad] = argmax(bad)
+    # the peak's value computed again at that point: the grid's batched product rounded it
+    # differently (below 1e-13 relative on random loops), and only its place is needed
     with np.errstate(all="ignore"):
         best = mu_at(rows_all, w[rows_all, k])
     lo = w[rows_all, np.maximum(k - 1, 0)]

@@ -13,7 +13,9 @@ a tie; the values reported are computed again, by numpy, at the points found). R
 modal form are skipped (the caller evaluates them by resolvent solves). ``mu_argmax`` does the
 same for the 2x2 loops' disk margins: per row, the first index of the largest mu(S - I/2).
 None from ``load`` when no C compiler is there: ``batched_margins`` then scans numpy arrays
-(the same indices but on plateaus flat to rounding, ``tests/test_gridc.py``).
+(``tests/test_gridc.py``: the same events and indices, but on plateaus flat to rounding, where
+|L| is within rounding of 1, or where |L| overflows; the same operations as numpy's where the
+C library's sin and cos are numpy's, as glibc's are).
 """
 
 from __future__ import annotations
@@ -80,12 +82,12 @@ int grid_events(int n, int width, const double* w, const int* lengths, double dt
   for (int r = 0; r < n; r++) {
     argmin_mod[r] = -1; argmax_disk[r] = -1;
     if (skip[r]) continue;
-    const double* lr_ = lam + 2 * (long)r * k;
-    const double* rr_ = res + 2 * (long)r * k;
+    const double* lr_ = lam + 2 * (long long)r * k;
+    const double* rr_ = res + 2 * (long long)r * k;
     double best_mod = 0, best_disk = 0;
     int prev_m = 2, prev_i = 2;
     for (int j = 0; j < lengths[r]; j++) {
-      double om = w[(long)r * width + j], zr, zi;
+      double om = w[(long long)r * width + j], zr, zi;
       if (dt > 0) { double th = om * dt; zr = cos(th); zi = sin(th); }
       else { zr = 0.0; zi = om; }
       double sr = d[2 * r], si = d[2 * r + 1];
@@ -108,7 +110,8 @@ int grid_events(int n, int width, const double* w, const int* lengths, double dt
           double qr, qi;
           cdiv(1.0, 0.0, ar, ai, &qr, &qi);
           qr -= 0.5;
-          double m = qr * qr + qi * qi;
+          /* 1 + L = 0 gives (inf, nan): an infinite magnitude, as numpy's abs has it */
+          double m = (isinf(qr) || isinf(qi)) ? INFINITY : qr * qr + qi * qi;
           if (!isnan(m) && (argmax_disk[r] < 0 || m > best_disk)) {
             best_disk = m; argmax_disk[r] = j;
           }
@@ -145,21 +148,20 @@ static double mu_of(const double* l) {
   return sqrt((f + sqrt(disc > 0 ? disc : 0.0)) / 2);
 }
 
-/* argmax[r]: the first index of the largest mu(S - I/2) on row r's grid (the first NaN if
-   there is one, as numpy's argmax), -1 for a row skipped; res (n, k, 4) and d (n, 4) complex,
-   entries (0,0), (0,1), (1,0), (1,1) */
+/* argmax[r]: the first index of the largest mu(S - I/2) on row r's grid, a NaN counted as 0
+   (as margins.mimo_disk_margin counts it: an open-loop pole on the grid), -1 for a row
+   skipped; res (n, k, 4) and d (n, 4) complex, entries (0,0), (0,1), (1,0), (1,1) */
 int grid_mu(int n, int width, const double* w, const int* lengths, double dt, int k,
             const double* lam, const double* res, const double* d,
             const unsigned char* skip, int* argmax) {
   for (int r = 0; r < n; r++) {
     argmax[r] = -1;
     if (skip[r]) continue;
-    const double* lr_ = lam + 2 * (long)r * k;
-    const double* rr_ = res + 8 * (long)r * k;
+    const double* lr_ = lam + 2 * (long long)r * k;
+    const double* rr_ = res + 8 * (long long)r * k;
     double best = 0;
-    int nan_seen = 0;
-    for (int j = 0; j < lengths[r] && !nan_seen; j++) {
-      double om = w[(long)r * width + j], zr, zi;
+    for (int j = 0; j < lengths[r]; j++) {
+      double om = w[(long long)r * width + j], zr, zi;
       if (dt > 0) { double th = om * dt; zr = cos(th); zi = sin(th); }
       else { zr = 0.0; zi = om; }
       double l[8];
@@ -174,8 +176,8 @@ int grid_mu(int n, int width, const double* w, const int* lengths, double dt, in
         }
       }
       double mu = mu_of(l);
-      if (isnan(mu)) { argmax[r] = j; nan_seen = 1; }
-      else if (argmax[r] < 0 || mu > best) { best = mu; argmax[r] = j; }
+      if (isnan(mu)) mu = 0.0;
+      if (argmax[r] < 0 || mu > best) { best = mu; argmax[r] = j; }
     }
   }
   return 0;
@@ -237,7 +239,9 @@ class GridEvents:
         d = np.ascontiguousarray(d, dtype=complex)
         skip = np.ascontiguousarray(skip, dtype=np.ubyte)
         amin, amax = np.empty(n, np.intc), np.empty(n, np.intc)
-        cap = 16 * n + 64 if cap is None else cap
+        # at most one event of each kind pair per point: room for that many always suffices
+        bound = 2 * int(lengths[~skip.astype(bool)].sum()) + 1
+        cap = min(16 * n + 64 if cap is None else max(int(cap), 1), bound)
         while True:
             events = np.empty((cap, 3), np.intc)
             count = self._fn(n, width, w.ctypes.data_as(_DBL), lengths.ctypes.data_as(_INT),
@@ -247,13 +251,21 @@ class GridEvents:
                              amax.ctypes.data_as(_INT))
             if count >= 0:
                 return events[:count], amin, amax
-            cap *= 8  # a loop whose |L| or phase oscillates along its grid: room for all
+            cap = bound  # a loop whose |L| or phase oscillates along its grid: room for all
+
+
+def load() -> GridEvents | None:
+    """The grid pass compiled (cached on disk by content, loaded once per process and
+    compiler), or None where compiling is off (``batchc.sweep_compiler``) or fails."""
+    from toolbox.robust.batchc import sweep_compiler
+
+    cc = sweep_compiler()
+    return _load(cc) if cc is not None else None
 
 
 @functools.cache
-def load() -> GridEvents | None:
-    """The grid pass compiled (once per process; cached on disk by content), or None."""
+def _load(cc: str) -> GridEvents | None:
     from toolbox.robust.batchc import compile_shared
 
-    lib = compile_shared(SOURCE, "grid_events")
+    lib = compile_shared(SOURCE, "grid_events", cc)
     return GridEvents(lib) if lib is not None else None
