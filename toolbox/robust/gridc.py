@@ -190,6 +190,20 @@ _DBL = ctypes.POINTER(ctypes.c_double)
 _U8 = ctypes.POINTER(ctypes.c_ubyte)
 
 
+def _arguments(w, lengths, dt, lam, res, d, skip) -> tuple[list, list, np.ndarray]:
+    """(the C functions' leading arguments n, width, w, lengths, dt, k, lam, res, d, skip;
+    the contiguous arrays they point into, which the caller holds while the call runs; the
+    rows not skipped)."""
+    arrays = [np.ascontiguousarray(w, dtype=float), np.ascontiguousarray(lengths, np.intc),
+              np.ascontiguousarray(lam, dtype=complex), np.ascontiguousarray(res, complex),
+              np.ascontiguousarray(d, dtype=complex), np.ascontiguousarray(skip, np.ubyte)]
+    w_, len_, lam_, res_, d_, skip_ = arrays
+    args = [w_.shape[0], w_.shape[1], w_.ctypes.data_as(_DBL), len_.ctypes.data_as(_INT),
+            float(dt), lam_.shape[1], lam_.ctypes.data_as(_DBL), res_.ctypes.data_as(_DBL),
+            d_.ctypes.data_as(_DBL), skip_.ctypes.data_as(_U8)]
+    return args, arrays, ~skip_.astype(bool)
+
+
 class GridEvents:
     """The compiled grid pass (``load``)."""
 
@@ -209,18 +223,10 @@ class GridEvents:
         """Per row, the grid index of the largest mu(S - I/2) of a 2x2 loop (-1 for a row
         skipped): lam (n, k) modes, res (n, k, 4) their residues in entries (0,0), (0,1),
         (1,0), (1,1), d (n, 4)."""
-        n, width = w.shape
-        k = lam.shape[1]
-        w = np.ascontiguousarray(w, dtype=float)
-        lengths = np.ascontiguousarray(lengths, dtype=np.intc)
-        lam = np.ascontiguousarray(lam, dtype=complex)
-        res = np.ascontiguousarray(res, dtype=complex)
-        d = np.ascontiguousarray(d, dtype=complex)
-        skip = np.ascontiguousarray(skip, dtype=np.ubyte)
-        out = np.empty(n, np.intc)
-        self._mu(n, width, w.ctypes.data_as(_DBL), lengths.ctypes.data_as(_INT), float(dt), k,
-                 lam.ctypes.data_as(_DBL), res.ctypes.data_as(_DBL), d.ctypes.data_as(_DBL),
-                 skip.ctypes.data_as(_U8), out.ctypes.data_as(_INT))
+        args, held, _ = _arguments(w, lengths, dt, lam, res, d, skip)
+        out = np.empty(w.shape[0], np.intc)
+        self._mu(*args, out.ctypes.data_as(_INT))
+        del held  # the arrays the pointers point into, alive until here
         return out
 
     def __call__(self, w: np.ndarray, lengths: np.ndarray, dt: float, lam: np.ndarray,
@@ -230,26 +236,18 @@ class GridEvents:
         argmax |1/(1 + L) - 1/2| (n,)), -1 for a row skipped or without a finite value;
         w (n, G) each row's grid (the first lengths[i] entries), lam and res (n, k) the modes
         and residues, d (n,) complex; ``cap``: the events room to start with."""
-        n, width = w.shape
-        k = lam.shape[1]
-        w = np.ascontiguousarray(w, dtype=float)
-        lengths = np.ascontiguousarray(lengths, dtype=np.intc)
-        lam = np.ascontiguousarray(lam, dtype=complex)
-        res = np.ascontiguousarray(res, dtype=complex)
-        d = np.ascontiguousarray(d, dtype=complex)
-        skip = np.ascontiguousarray(skip, dtype=np.ubyte)
+        args, held, kept = _arguments(w, lengths, dt, lam, res, d, skip)
+        n = w.shape[0]
         amin, amax = np.empty(n, np.intc), np.empty(n, np.intc)
         # at most one event of each kind pair per point: room for that many always suffices
-        bound = 2 * int(lengths[~skip.astype(bool)].sum()) + 1
+        bound = 2 * int(np.asarray(lengths)[kept].sum()) + 1
         cap = min(16 * n + 64 if cap is None else max(int(cap), 1), bound)
         while True:
             events = np.empty((cap, 3), np.intc)
-            count = self._fn(n, width, w.ctypes.data_as(_DBL), lengths.ctypes.data_as(_INT),
-                             float(dt), k, lam.ctypes.data_as(_DBL), res.ctypes.data_as(_DBL),
-                             d.ctypes.data_as(_DBL), skip.ctypes.data_as(_U8), want, cap,
-                             events.ctypes.data_as(_INT), amin.ctypes.data_as(_INT),
-                             amax.ctypes.data_as(_INT))
+            count = self._fn(*args, want, cap, events.ctypes.data_as(_INT),
+                             amin.ctypes.data_as(_INT), amax.ctypes.data_as(_INT))
             if count >= 0:
+                del held  # the arrays the pointers point into, alive until here
                 return events[:count], amin, amax
             cap = bound  # a loop whose |L| or phase oscillates along its grid: room for all
 
