@@ -44,12 +44,6 @@ BRACKETS = (1e-9, 1e-7, 1e-5, 1e-3, 1e-2, 5e-2)  # relative half-widths tried ar
 PEAK_RTOL = 1e-10
 
 
-def balanced(ss: StateSpaceData) -> StateSpaceData:
-    """The same loop in a diagonally balanced realisation (``balance``), kept on ``ss``: the
-    same object each time, so that its frequency response is factored once too."""
-    return ss.balanced
-
-
 def balance(ss: StateSpaceData) -> StateSpaceData:
     """The same loop in a diagonally balanced realisation: [[A, b], [c, d]] balanced as one
     matrix, for better-conditioned eigenvalues. For one channel the input/output scaling
@@ -180,28 +174,26 @@ def relative_imag(fr: FrequencyResponse):
     return fun
 
 
-def gain_candidates(ss: StateSpaceData, level: float = 1.0,
-                    bal: StateSpaceData | None = None) -> np.ndarray:
+def gain_candidates(ss: StateSpaceData, level: float = 1.0) -> np.ndarray:
     """Raw candidate omegas of |L| = level (pencil eigenvalues near the boundary)."""
-    bal = bal if bal is not None else balanced(ss)
+    bal = ss.balanced
     scaled = StateSpaceData(bal.a, bal.b, bal.c / level, bal.d / level, bal.dt)
     return _boundary_candidates(*_gain_pencil(scaled), ss)
 
 
-def real_candidates(ss: StateSpaceData, bal: StateSpaceData | None = None) -> np.ndarray:
+def real_candidates(ss: StateSpaceData) -> np.ndarray:
     """Raw candidate omegas of Im L = 0, the ends 0 and pi/dt excluded."""
-    bal = bal if bal is not None else balanced(ss)
-    cand = _boundary_candidates(*_real_pencil(bal), ss)
+    cand = _boundary_candidates(*_real_pencil(ss.balanced), ss)
     top = top_frequency(ss)
     return cand[cand < top * (1 - 1e-9)] if math.isfinite(top) else cand
 
 
 def gain_crossings(ss: StateSpaceData, level: float = 1.0,
-                   fr: FrequencyResponse | None = None, cand: np.ndarray | None = None,
-                   bal: StateSpaceData | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   fr: FrequencyResponse | None = None, cand: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(refined omegas in (0, top] where |L| = level, raw candidate omegas) of a SISO loop."""
     if cand is None:
-        cand = gain_candidates(ss, level, bal)
+        cand = gain_candidates(ss, level)
     fr = fr or FrequencyResponse(ss)
     fun = log_modulus(fr, level)
     top = top_frequency(ss)
@@ -256,11 +248,10 @@ def peak_modulus(ss: StateSpaceData, grid: np.ndarray) -> tuple[float, float]:
                 x, fx = bounded_minimum(lambda x: -abs(fr.scalar(x)), lo, hi, lo * 1e-12)
                 if -fx > best:
                     best, best_w = float(-fx), float(x)
-    bal = balanced(ss)
     for _ in range(60):
         level = best * (1 + 4 * PEAK_RTOL)
         try:
-            roots, cand = gain_crossings(ss, level, fr, bal=bal)
+            roots, cand = gain_crossings(ss, level, fr)
         except PencilError:  # no proof this time: the grid's peak, refined, stands
             break
         if roots.size == 0:

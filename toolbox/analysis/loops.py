@@ -72,7 +72,7 @@ class StateSpaceData:
 
     @cached_property
     def balanced(self) -> StateSpaceData:
-        """The same loop diagonally balanced (``crossings.balanced``), computed once: the
+        """The same loop diagonally balanced (``crossings.balance``), computed once: the
         crossing searches, the peak search and both Kronecker forms of a loop each ask."""
         from toolbox.analysis.crossings import balance
 

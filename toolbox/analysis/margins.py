@@ -44,7 +44,6 @@ from toolbox.analysis.brent import bounded_minimum, brent_root
 from toolbox.analysis.crossings import (
     ZERO_MAGNITUDE,
     PencilError,
-    balanced,
     gain_candidates,
     gain_crossings,
     log_modulus,
@@ -309,9 +308,8 @@ def margins(ss: StateSpaceData, omega: np.ndarray | None = None) -> MarginSet:
     notes: list[str] = []
     fr = FrequencyResponse(ss)
     top = top_frequency(ss)
-    bal = balanced(ss)
     try:
-        cand_g, cand_r = gain_candidates(ss, 1.0, bal), real_candidates(ss, bal)
+        cand_g, cand_r = gain_candidates(ss, 1.0), real_candidates(ss)
     except PencilError:
         cand_g, cand_r = np.zeros(0), np.zeros(0)
         notes.append("the crossing pencils did not converge (LAPACK): crossovers from the grid "

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import eig
 
-from toolbox.analysis.crossings import PencilError, balanced
+from toolbox.analysis.crossings import PencilError
 from toolbox.analysis.freqresp import FrequencyResponse
 from toolbox.analysis.loops import StateSpaceData
 from toolbox.analysis.stability import continuous_equivalent, unstable_of
@@ -79,7 +79,6 @@ def symmetric_part(coeffs: list[np.ndarray], n: int) -> list[np.ndarray]:
     part's determinant does (the antisymmetric part only repeats the pairs i < j)."""
     u = symmetric_basis(n)
     return [u.T @ k @ u for k in coeffs]
-
 
 
 def _trim(poly: list[np.ndarray]) -> list[np.ndarray]:
@@ -318,7 +317,7 @@ def boundary_crossings(ss: StateSpaceData, rotation: bool) -> list[Crossing]:
         return []
     # balanced: the Kronecker forms square the spread of the entries (same closed loops: a
     # diagonal similarity, and a diagonal input/output scaling that commutes with g I)
-    ss = balanced(ss)
+    ss = ss.balanced
     coeffs = _boundary_polynomial(ss, rotation)
     if not rotation:  # real gains: the swap-symmetric part holds every root
         coeffs = symmetric_part(coeffs, ss.a.shape[0])

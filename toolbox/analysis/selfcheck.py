@@ -29,7 +29,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from toolbox.analysis.crossings import PencilError, balanced
+from toolbox.analysis.crossings import PencilError
 from toolbox.analysis.freqresp import FrequencyResponse, evaluate, response
 from toolbox.analysis.loops import StateSpaceData
 from toolbox.analysis.margins import (
@@ -117,7 +117,7 @@ def self_check(ss: StateSpaceData, m: MarginSet) -> SelfCheck:
 def settled_above(ss: StateSpaceData, fraction: float) -> float:
     """A frequency beyond which |L(j omega) - d| <= fraction (continuous loops): with the
     balanced realisation, |L - d| <= |c| |b| / (omega - |A|) (Neumann series)."""
-    bal = balanced(ss)
+    bal = ss.balanced
     if bal.a.size == 0:
         return 1.0
     norm_a = float(np.linalg.norm(bal.a, 2))
