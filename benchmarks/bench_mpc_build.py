@@ -87,13 +87,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=5, metavar="R")
     args = parser.parse_args(argv)
     from toolbox.design import load_design
+    from toolbox.errors import ToolboxError
     from toolbox.mpc.run import mpc_controller
 
+    try:  # every design loaded and its MPC built first (compiling if not cached): a bad one
+        # is one line, exit 2, before any timing
+        controllers = [mpc_controller(load_design(ROOT / path)) for path in args.designs]
+    except ToolboxError as exc:
+        print(f"bench_mpc_build: error: {exc}", file=sys.stderr)
+        return 2
     load_before = os.getloadavg()
     print(f"{'design':42s} {'set-up':16s} {'new ms':>8s} {'(min)':>7s} {'op-by-op ms':>12s} "
           f"{'(min)':>7s} {'ratio':>6s}")
-    for path in args.designs:
-        controller = mpc_controller(load_design(ROOT / path))  # compiles if not cached
+    for path, controller in zip(args.designs, controllers, strict=True):
         ocp = controller.ocp
         build_time(ocp, True)  # untimed: the baseline's first build (compiles if not cached)
         new, old = [], []

@@ -77,11 +77,17 @@ def main(argv: list[str] | None = None) -> int:
     if gridc.load() is None:
         print("no C compiler here: the grid pass runs in numpy, nothing to compare")
         return 1
+    from toolbox.errors import ToolboxError
+
+    try:  # every design loaded and swept before any timing: a bad one is one line, exit 2
+        all_stacks = [stacks_of(ROOT / path) for path in args.designs]
+    except ToolboxError as exc:
+        print(f"bench_sweep_margins: error: {exc}", file=sys.stderr)
+        return 2
     load_before = os.getloadavg()
     print(f"{'design':46s} {'robots':>6s} {'compiled ms':>12s} {'(min)':>7s} "
           f"{'numpy ms':>9s} {'(min)':>7s} {'ratio':>6s}  same")
-    for path in args.designs:
-        stacks = stacks_of(ROOT / path)
+    for path, stacks in zip(args.designs, all_stacks, strict=True):
         margins_time(stacks, True)  # untimed: first calls (the library loads, caches warm)
         new, old = [], []
         for _ in range(max(1, args.repeat)):
