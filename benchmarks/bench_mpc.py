@@ -60,13 +60,13 @@ TARGETS_MS = {"ackermann_N20": 0.075, "ackermann_N50": 0.14}
 # ---- the tasks -----------------------------------------------------------------------------
 def task_design(task: str, duration: float | None = None):
     """The design of ``task`` (from designs/compare), its limits set to the issue's."""
+    from toolbox.controllers.limits import Limits
     from toolbox.design import load_design
     from toolbox.model.params import Robot
-    from toolbox.mpc.settings import MpcLimits
 
     if task.startswith("ackermann"):
         d = load_design(ROOT / "designs" / "compare" / "ackermann_polar.toml")
-        limits = MpcLimits(torque=5.0, steering=math.radians(45.0))
+        limits = Limits(torque=5.0, steering=math.radians(45.0))
         sim = dataclasses.replace(d.simulation, integrator="rk4", substeps=4)
         # the issue's task: the seed car with an ideal steering actuator
         ideal = dataclasses.replace(d.robot.nominal, steering_rate_limit=math.inf)

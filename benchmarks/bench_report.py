@@ -34,7 +34,7 @@ BASELINE = """
 import sys
 from pathlib import Path
 from toolbox.design import load_design
-from toolbox.run import run_design
+from toolbox.workflows.run import run_design
 for path in sorted(Path(sys.argv[1]).rglob("*.toml")):
     try:
         run_design(load_design(path))

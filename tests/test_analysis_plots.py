@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from tests_helpers import ROOT
 
-from toolbox.analysis import plots
-from toolbox.analysis.check import analyse_loops
+from toolbox.analysis import plots, step_figure, step_metrics
+from toolbox.analysis.loop_analysis import analyse_loops
 from toolbox.analysis.loops import design_loops
-from toolbox.sim.plotting import text_problems
+from toolbox.figures import text_problems
 
 
 def by_gid(fig, gid):
@@ -149,7 +149,7 @@ def test_step_info_is_python_controls():
     wd = wn * math.sqrt(1 - zeta ** 2)
     y = 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta ** 2)
                                       * np.sin(wd * t))
-    ours = plots.step_info(t, y, float(y[-1]))
+    ours = step_metrics.step_info(t, y, float(y[-1]))
     ref = ct.step_info(y, t)
     assert ours.rise_time_s == pytest.approx(ref["RiseTime"], abs=t[1])
     assert ours.settling_time_s == pytest.approx(ref["SettlingTime"], abs=t[1])
@@ -166,11 +166,11 @@ def test_step_info_is_python_controls():
 def test_step_figure_draws_its_characteristics(seed_designs, design, loop):
     d = seed_designs[design]
     lp = design_loops(d)[loop]
-    channels = plots.step_data(lp, d)
+    channels = step_figure.step_data(lp, d)
     info = channels[0].linear_info
     # the span covers a few settling times of the prediction
     assert channels[0].t[-1] >= 3 * info.settling_time_s
-    fig = plots.step_figure(lp, d, channels=channels)
+    fig = step_figure.step_figure(lp, d, channels=channels)
     (ax,) = fig.axes
     rise = next(p for p in ax.patches if p.get_gid() == "step-rise")
     x0, x1 = rise.get_x(), rise.get_x() + rise.get_width()  # axvspan: a Rectangle
@@ -198,9 +198,10 @@ def test_unstable_loop_draws_without_warnings(seed_designs):
         warnings.simplefilter("error", RuntimeWarning)
         for fig in (plots.bode_figure(lp), plots.root_locus_figure(lp)):
             fig.clear()
-        channels = plots.step_data(lp, d)
-        plots.step_figure(lp, d, channels=channels).clear()
-    assert math.isnan(channels[0].linear_info.settling_time_s)
+        channels = step_figure.step_data(lp, d)
+        step_figure.step_figure(lp, d, channels=channels).clear()
+    # the prediction diverges: it never settles (step_metrics' one rule: inf)
+    assert math.isinf(channels[0].linear_info.settling_time_s)
 
 
 def test_step_is_scaled_below_the_torque_limit_so_the_linear_prediction_applies():
@@ -208,7 +209,7 @@ def test_step_is_scaled_below_the_torque_limit_so_the_linear_prediction_applies(
     # saturates and the simulation would not be the linear loop. The scaled step keeps the torque
     # below its limit (peak at 80 % of it), and the simulated response then ends where the linear
     # prediction ends (within 1 %: the counter encoder's quantisation is the only difference).
-    from toolbox.analysis.plots import _peak_torque_ratio, step_data
+    from toolbox.analysis.step_figure import _peak_torque_ratio, step_data
     from toolbox.design import load_design
     from toolbox.sim.references import WheelSpeedReference
     from toolbox.sim.simulator import simulate

@@ -11,9 +11,9 @@ from xml.etree import ElementTree as ET
 
 import pytest
 
-from toolbox.analysis.check import check_design
 from toolbox.cli import main
 from toolbox.design import load_design
+from toolbox.workflows.check import check_design
 
 ROOT = Path(__file__).resolve().parent.parent
 SEED = ROOT / "designs" / "seed"
@@ -186,7 +186,7 @@ def test_scenario_requirement_failure_is_caught(tmp_path, capsys):
 
 def test_a_failing_value_never_prints_equal_to_its_limit():
     """19.9994 dB against a 20 dB minimum must not read '20 >= 20 NO'."""
-    from toolbox.analysis.check import format_pair
+    from toolbox.analysis.verdicts import format_pair
 
     assert format_pair(19.999435412938922, 20.0) == ("19.999", "20")
     assert format_pair(84.269, 60.0) == ("84.27", "60")
@@ -197,7 +197,7 @@ def test_pole_damping_closed_forms():
     """s = -zeta wn +- j wn sqrt(1 - zeta^2); z = exp(s dT) maps back through ln(z) / dT."""
     import numpy as np
 
-    from toolbox.analysis.check import pole_damping
+    from toolbox.analysis.verdicts import pole_damping
 
     zeta, wn, dt = 0.6, 7.0, 0.01
     s = -zeta * wn + 1j * wn * np.sqrt(1 - zeta**2)
@@ -229,7 +229,7 @@ def test_designs_that_differ_only_in_compute_delay_do_not_share_an_analysis(seed
     delayed design analysed alone, the cache emptied first)."""
     import dataclasses
 
-    import toolbox.analysis.check as check_module
+    import toolbox.analysis.loop_analysis as check_module
 
     plain = seed_designs["ackermann_speed"]
     delayed = dataclasses.replace(plain, compute_delay="period")
@@ -245,9 +245,9 @@ def test_designs_that_differ_only_in_compute_delay_do_not_share_an_analysis(seed
 def test_multivariable_disk_pole_check_still_catches_a_wrong_margin(seed_designs):
     """Clamping the corner gains to 1e-3..1e3 must not blind the check: a margin claimed
     above the true one puts a corner outside the stable region."""
-    from toolbox.analysis.check import _mimo_check
     from toolbox.analysis.loops import design_loops
     from toolbox.analysis.margins import mimo_disk_margin
+    from toolbox.analysis.mimo_selfcheck import mimo_check as _mimo_check
 
     ss = design_loops(seed_designs["diffdrive_wheel_speed"])["wheels"].implemented_ss
     alpha, _ = mimo_disk_margin(ss)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from toolbox.compare import RUNS, compare_design, run_metrics
+from toolbox.analysis.run_metrics import run_metrics
 from toolbox.design import load_design
 from toolbox.sim.results import RunStatus, SimulationResult
+from toolbox.workflows.compare import RUNS, compare_design
 
 COMPARE_DESIGNS = sorted((ROOT / "designs" / "compare").glob("*.toml"))
 SEED_POSITION = ("ackermann_polar", "ackermann_trajectory", "diffdrive_trajectory")
@@ -184,7 +185,7 @@ def test_cli_rejects_a_design_without_mpc(capsys):
 
 def test_local_margins_of_an_unstable_loop_read_unstable():
     """An unstable local loop has no margins: its line says unstable, with no GM/PM in place."""
-    from toolbox.compare import local_lines
+    from toolbox.workflows.compare import local_lines
 
     stable = {"gain_margin_db": 12.0, "phase_margin_deg": 60.0, "delay_margin_s": 0.01,
               "disk_margin": 0.9, "stable": True}

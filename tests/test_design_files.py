@@ -13,8 +13,8 @@ from conftest import ROOT
 from toolbox.cli import main
 from toolbox.design import load_design
 from toolbox.errors import DesignError
-from toolbox.run import simulate_design
 from toolbox.sim.results import SimulationResult
+from toolbox.workflows.run import simulate_design
 
 ALL_DESIGNS = sorted((ROOT / "designs").rglob("*.toml"))
 GOOD = (ROOT / "designs" / "seed" / "diffdrive_wheel_speed.toml").read_text()
@@ -22,7 +22,7 @@ GOOD = (ROOT / "designs" / "seed" / "diffdrive_wheel_speed.toml").read_text()
 
 def test_every_shipped_design_loads_and_simulates():
     assert len(ALL_DESIGNS) >= 5
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     for path in ALL_DESIGNS:
         design = load_design(path)

@@ -14,12 +14,12 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from toolbox.analysis.check import check_design
 from toolbox.analysis.limit_excess import DeclaredLimit, excess_pct, worst_excess
 from toolbox.cli import main
 from toolbox.design import load_design
 from toolbox.errors import DesignError
-from toolbox.run import run_design
+from toolbox.workflows.check import check_design
+from toolbox.workflows.run import run_design
 
 ROOT = Path(__file__).resolve().parent.parent
 NAME = "scenario.limit_excess_max_pct"
@@ -135,7 +135,7 @@ def test_excess_of_synthetic_signals_against_closed_forms():
 def test_an_mpc_run_agrees_with_compares_named_violations(tmp_path):
     """A design whose controller is its MPC: the worst excess is the largest of
     ``toolbox.compare``'s ``excess_<limit>_of_limit_pct`` (its own implementation)."""
-    from toolbox.compare import run_metrics
+    from toolbox.analysis.run_metrics import run_metrics
 
     text = (ROOT / "designs" / "compare" / "ackermann_polar.toml").read_text()
     text = text.replace('solver = "rti"', 'solver = "rti"\nactive = true')

@@ -51,13 +51,15 @@ def test_the_drawn_robots_span_the_ranges():
 def test_the_mirrored_wheel_loop_is_the_left_one_where_check_says_so(u):
     """``check`` takes the right wheel's analysis from the left one's when the robot is its own
     mirror image (``Loop.mirror_of``). The claim against the frequency responses of the two
-    realisations, each by its own factoring at random points off the axis (the two transfer
-    functions agree to rounding, 1e-9 relative), and the analysis against the right loop's own
-    margins (1e-9: two factorings of one L)."""
+    realisations, each by its own factoring at random points off the axis: the two transfer
+    functions agree to rounding, 1e-9 relative plus what the conditioning of zI - A makes of
+    the rounding (100 eps cond: a loop sampled fast against its slow plant puts both near
+    z = 1, cond 3.5e6 and 3e-9 apart on one robot); and the analysis against the right loop's
+    own margins (1e-9: two factorings of one L)."""
     import numpy as np
 
-    from toolbox.analysis.check import _analyse
     from toolbox.analysis.freqresp import FrequencyResponse
+    from toolbox.analysis.loop_analysis import _analyse
     from toolbox.analysis.margins import margins
 
     robot = robot_from(_kind(u, "diffdrive"))
@@ -76,7 +78,11 @@ def test_the_mirrored_wheel_loop_is_the_left_one_where_check_says_so(u):
             points = scale * (rng.uniform(0.1, 2, 8) + 1j * rng.uniform(-2, 2, 8))
         fl, fr = (FrequencyResponse(x).at_points(points, exact=True)[:, 0, 0]
                   for x in (left, right))
-        assert np.allclose(fl, fr, rtol=1e-9, atol=0), (basis, robot.describe())
+        n = left.a.shape[0]
+        cond = np.array([max(np.linalg.cond(z * np.eye(n) - x.a) for x in (left, right))
+                         for z in points])
+        tol = 1e-9 + 100 * np.finfo(float).eps * cond
+        assert np.all(np.abs(fl - fr) <= tol * np.abs(fr)), (basis, robot.describe())
     got = _analyse(loops)["wheel_right"]
     own = margins(loops["wheel_right"].implemented_ss)
     assert got.name == "wheel_right" and "right wheel" in got.description

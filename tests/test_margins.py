@@ -196,9 +196,14 @@ def test_guard_no_crossover_above_nyquist(seed_designs):
     m2 = margins(ss, omega=np.geomspace(1e-2, 4 * nyq, 20000))
     assert any("above Nyquist" in n for n in m2.notes)
     assert m2.gain_margin == pytest.approx(m.gain_margin, rel=1e-9)
-    # python-control also finds a phase crossover at 25.65 rad/s that is not there: our pole
-    # check shows the first instability at the gain margin found at Nyquist
-    assert np.any(np.abs(w180 - 25.65) < 0.1)
+    # python-control also finds a phase crossover near 25 rad/s that is not there (25.65 with
+    # NumPy 2.3, 25.0 with 2.4): L's phase there is far from -180 deg, and ours has none below
+    # Nyquist; our pole check shows the first instability at the gain margin found at Nyquist
+    spurious = [w for w in np.atleast_1d(w180) if 1 < w < nyq / 2]
+    assert spurious
+    phase = np.degrees(np.angle(ss.frequency_response(np.array(spurious))[:, 0, 0]))
+    assert np.all(np.abs(np.abs(phase) - 180) > 45)
+    assert all(abs(w - nyq) < 1e-9 * nyq for w in m.phase_crossovers)
     assert self_check(ss, m).ok
 
 
@@ -266,7 +271,7 @@ def test_implemented_margins_equal_python_control_where_it_is_right(seed_designs
 
 
 def test_mimo_self_check_catches_a_wrong_disk_margin(seed_designs):
-    from toolbox.analysis.check import _mimo_check
+    from toolbox.analysis.mimo_selfcheck import mimo_check as _mimo_check
 
     ss = design_loops(seed_designs["diffdrive_wheel_speed"])["wheels"].implemented_ss
     alpha, _ = mimo_disk_margin(ss)

@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from toolbox.compare import (
+from toolbox.analysis.run_metrics import (
     CHATTER_LIMIT,
     CONVERGED_MIN_PCT,
     command_smoothness,
-    compare_design,
     run_metrics,
 )
 from toolbox.design import load_design
@@ -24,6 +23,7 @@ from toolbox.mpc import mpc_closed_loop, mpc_controller, simulate_mpc
 from toolbox.mpc.ocp import Ocp
 from toolbox.mpc.rti import RtiSolver
 from toolbox.sim.results import RunStatus, SimulationResult
+from toolbox.workflows.compare import compare_design
 
 COMPARE = ROOT / "designs" / "compare"
 REAL_ROBOTS = ("turtlebot3_point", "f1tenth_point")
@@ -290,7 +290,7 @@ def test_mpc_feedback_gain_is_the_finite_horizon_lqr_gain():
     Q = 2 diag(w_p, w_p, 0, w_v, w_omega), R = 2 w_tau I, terminal Q_N from the terminal
     weights; u_0 = -(R + B'P_1 B)^-1 B'P_1 A x. Agreement to 1e-6 relative (central
     differences of 1e-6 on smooth data)."""
-    from toolbox.mpc_margins import feedback_gain, plant_jacobians
+    from toolbox.analysis.mpc_margins import feedback_gain, plant_jacobians
 
     design = load_design(COMPARE / "diffdrive_point.toml")
     ocp = Ocp(design.robot.nominal, design.mpc)

@@ -22,12 +22,13 @@ import mpc_reference_build as reference
 import numpy as np
 import pytest
 
+from toolbox.controllers.limits import Limits
 from toolbox.model.params import AckermannParams, DiffDriveParams
 from toolbox.mpc.condense import CondensedQp
 from toolbox.mpc.linesearch import LineSearch
 from toolbox.mpc.ocp import NREF, Ocp
 from toolbox.mpc.rti import RtiSolver
-from toolbox.mpc.settings import MpcLimits, MpcSettings, MpcTerminal, MpcWeights
+from toolbox.mpc.settings import MpcSettings, MpcTerminal, MpcWeights
 
 RTOL = 1e-13
 # (kind, steering actuator): ideal steering, rate limit only, first-order lag, lag and rate
@@ -60,7 +61,7 @@ def random_ocp(seed: int, kind: str, actuator: str | None) -> Ocp:
             encoder_ticks=1024, com_offset_x=float(rng.uniform(-0.05, 0.05)),
             com_offset_y=float(rng.uniform(-0.05, 0.05)))
     speed = float(rng.uniform(0.5, 3)) if rng.random() < 0.7 else math.inf
-    limits = MpcLimits(
+    limits = Limits(
         torque=_log(rng, 0.1, 10), speed_max=speed,
         speed_min=-speed if rng.random() < 0.5 else -math.inf,
         steering_rate=float(rng.uniform(1, 5)) if kind == "ackermann" and rng.random() < 0.5

@@ -116,7 +116,7 @@ def test_the_design_selects_its_controller(tmp_path):
 
 def test_simulate_runs_the_selected_mpc(tmp_path):
     """``toolbox simulate`` (``run_design``) runs the MPC when the design selects it."""
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     text = ACK.replace('solver = "rti"', 'solver = "rti"\nactive = true')
     text = text.replace("duration = 10.0", "duration = 2.0")

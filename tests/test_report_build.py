@@ -166,7 +166,7 @@ def test_robot_table_is_the_design(built, seed_designs):
 
 
 def test_simulation_numbers_are_run_design(built, seed_designs):
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     base, *_ = built
     for name in FAST:
@@ -415,7 +415,7 @@ def section_text(page: Path, ident: str) -> str:
 
 
 def test_a_failing_stage_is_stated_and_the_rest_is_shown(tmp_path, monkeypatch):
-    import toolbox.run
+    import toolbox.workflows.run
     from toolbox.errors import SimulationError
 
     designs = copy_designs(tmp_path / "d", FAST[1:])
@@ -424,7 +424,7 @@ def test_a_failing_stage_is_stated_and_the_rest_is_shown(tmp_path, monkeypatch):
     def no_run(design, **kw):
         raise SimulationError("the integrator went to NaN at t = 1.25 s")
 
-    monkeypatch.setattr(toolbox.run, "run_design", no_run)
+    monkeypatch.setattr(toolbox.workflows.run, "run_design", no_run)
     run = build_reports(designs, tmp_path / "out", jobs=1)
     assert run.entries[0].status == "error"
     assert "simulate failed: the integrator went to NaN" in run.entries[0].status_reason
@@ -440,7 +440,7 @@ def test_a_missing_or_raising_module_is_not_available(tmp_path, monkeypatch):
     designs = copy_designs(tmp_path / "d", FAST[1:])
     page = tmp_path / "out" / FAST[1] / "report.html"
     # as if toolbox.analysis were not there: the import fails, the page says so
-    monkeypatch.setitem(sys.modules, "toolbox.analysis.check", None)
+    monkeypatch.setitem(sys.modules, "toolbox.workflows.check", None)
     run = build_reports(designs, tmp_path / "out", jobs=1)
     assert run.entries[0].status == "unchecked"
     for ident in ("loops", "requirements"):
@@ -451,10 +451,10 @@ def test_a_missing_or_raising_module_is_not_available(tmp_path, monkeypatch):
 
 
 def test_a_check_that_raises_makes_an_error_page(tmp_path, monkeypatch):
-    check = pytest.importorskip("toolbox.analysis.check", reason="toolbox.analysis absent")
+    check = pytest.importorskip("toolbox.workflows.check", reason="toolbox.workflows absent")
     from toolbox.errors import DesignError
 
-    def bad(design, result=None):
+    def bad(design, result=None, **kwargs):
         raise DesignError(str(design.path), "requirements.scenario.settling_time_s",
                           "applies to speed scenarios")
 
@@ -466,3 +466,51 @@ def test_a_check_that_raises_makes_an_error_page(tmp_path, monkeypatch):
     assert "requirements.scenario.settling_time_s" in run.entries[0].status_reason
     page = tmp_path / "out" / FAST[1] / "report.html"
     assert "not available: " in section_text(page, "requirements")
+
+
+def test_a_report_analyses_each_design_once(tmp_path, monkeypatch):
+    """The page draws from the check: each design's loops are built once and analysed once,
+    its sweep evaluated once (the robustness section reuses the check's samples), whatever
+    the stages (a speed loop, an MPC comparison, a robust design). The oracle is a count of
+    the calls, with the analysis cache emptied first."""
+    import sys
+
+    import toolbox.analysis.loop_analysis as loop_analysis
+    import toolbox.analysis.loops as loops_module
+    import toolbox.robust.sweep as sweep_module
+
+    monkeypatch.setenv("WMR_TOOLBOX_COMPILE", "0")
+    loop_analysis._ANALYSED.store.clear()
+    built: dict[str, int] = {}
+    analysed: list[int] = []
+    swept: dict[str, int] = {}
+    real_loops, real_analyse, real_sweep = (loops_module.design_loops, loop_analysis._analyse,
+                                            sweep_module.sweep_design)
+
+    def counting_loops(design, *args, **kwargs):
+        built[design.path.name] = built.get(design.path.name, 0) + 1
+        return real_loops(design, *args, **kwargs)
+
+    def counting_analyse(loops):
+        analysed.append(1)
+        return real_analyse(loops)
+
+    def counting_sweep(design, *args, **kwargs):
+        swept[design.path.name] = swept.get(design.path.name, 0) + 1
+        return real_sweep(design, *args, **kwargs)
+
+    for module in [m for name, m in sys.modules.items() if name.startswith("toolbox")]:
+        if getattr(module, "design_loops", None) is real_loops:
+            monkeypatch.setattr(module, "design_loops", counting_loops)
+    monkeypatch.setattr(loop_analysis, "_analyse", counting_analyse)
+    monkeypatch.setattr(sweep_module, "sweep_design", counting_sweep)
+    paths = [SEED / "diffdrive_wheel_speed.toml",
+             ROOT / "designs" / "compare" / "ackermann_polar.toml",
+             ROOT / "designs" / "robust" / "ackermann_point_robust.toml"]
+    run = build_reports(paths, tmp_path / "out", jobs=1)
+    assert [e.status for e in run.entries] == ["pass"] * 3
+    assert built == {p.name: 1 for p in paths}
+    assert len(analysed) == 3
+    assert swept == {"ackermann_point_robust.toml": 1}
+    page = (tmp_path / "out" / "robust-ackermann_point_robust" / "report.html").read_text()
+    assert 'id="robust-yield-table"' in page and 'id="requirements-table"' in page

@@ -16,7 +16,7 @@ from toolbox.report import figures
 
 @pytest.fixture(scope="module")
 def runs(seed_designs):
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     names = ("diffdrive_trajectory", "ackermann_polar")
     return {n: (seed_designs[n], run_design(seed_designs[n])) for n in names}
@@ -69,7 +69,7 @@ def test_speeds_figure(runs):
 def test_commands_figure_one_unit_per_axis_limits_and_saturation(runs):
     from dataclasses import replace
 
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     design, _ = runs["ackermann_polar"]
     # a torque limit of 1 N m (the seed's peak is 1.4 N m) makes the speed loop saturate
@@ -125,7 +125,7 @@ def test_tracking_figure(runs):
 def test_text_audit_finds_clipped_and_overlapping_texts():
     """The audit is not blind: a label pushed out of the figure and two annotations on top of
     one another are both reported; the same figure laid out by ``finish`` is clean."""
-    from toolbox.sim.plotting import finish, new_figure, text_problems
+    from toolbox.figures import finish, new_figure, text_problems
 
     fig = new_figure(4.0, 3.0)
     ax = fig.subplots()
@@ -164,7 +164,7 @@ def test_lighten_keeps_the_data():
     from matplotlib.figure import Figure
     from matplotlib.ticker import NullLocator
 
-    from toolbox.sim.plotting import text_problems
+    from toolbox.figures import text_problems
 
     fig = Figure(figsize=(9.0, 7.0))
     fig.set_layout_engine("constrained")
@@ -197,7 +197,7 @@ def test_same_loop_tells_realisations_from_different_loops(seed_designs):
 
     pytest.importorskip("toolbox.analysis.loops", reason="toolbox.analysis (issue 3) absent")
     from toolbox.analysis.loops import design_loops
-    from toolbox.report.pages import same_loop
+    from toolbox.report.loop_section import same_loop
 
     loop = design_loops(seed_designs["diffdrive_wheel_speed"])["v"]
 
@@ -218,7 +218,7 @@ def test_same_loop_tells_realisations_from_different_loops(seed_designs):
 def test_goals_come_from_the_design_requirements(seed_designs):
     from dataclasses import dataclass, replace
 
-    from toolbox.report.pages import goals_for
+    from toolbox.report.loop_section import goals_for
 
     @dataclass(frozen=True)
     class LoopGoal:  # the shape a pole goal in [requirements.loops.v] would take

@@ -3,7 +3,7 @@
 One report run, in parallel worker processes, of every shipped design (among them a design with
 requirements and an infinite margin, the Ackermann speed loop, and a design with an MPC and five
 loops); the tests read it: every figure of every page audited for clipped and overlapping texts
-(``sim.plotting.text_problems``, recorded at drawing time), every page opened in Chromium at
+(``figures.text_problems``, recorded at drawing time), every page opened in Chromium at
 1400 px for horizontal overflow and for "NaN" in its visible text.
 
 In the browser: no console message and no error event (script errors, failed loads,
@@ -76,21 +76,21 @@ MPC = ROOT / "designs" / "compare" / "diffdrive_point.toml"  # an MPC and five l
 
 
 def check_design(design):
-    from toolbox.analysis.check import check_design as check
+    from toolbox.workflows.check import check_design as check
 
     return check(design)
 
 
 def analysis_available() -> bool:
     try:
-        import toolbox.analysis.check  # noqa: F401
+        import toolbox.workflows.check  # noqa: F401
     except ImportError:
         return False
     return True
 
 
 needs_check = pytest.mark.skipif(not analysis_available(),
-                                 reason="toolbox.analysis.check (issue 3) is not in this tree")
+                                 reason="toolbox.workflows.check is not in this tree")
 
 
 SHIPPED = ROOT / "designs"
@@ -111,7 +111,7 @@ def folders(reports):
 
 def test_parallel_run_is_complete_and_right(reports):
     from toolbox.design import load_design
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     out, run = reports
     slugs = {Path(e.design_file).resolve(): e.slug for e in run.entries}
@@ -160,14 +160,14 @@ def test_index_shows_status_worst_margin_and_final_error(reports):
 def test_step_table_holds_the_numbers_the_figure_draws(reports):
     """The step table's linear-prediction column is what ``step_info`` gives on the prediction
     (the figure draws the same StepInfo: test_analysis_plots)."""
-    from toolbox.analysis import plots
+    from toolbox.analysis import step_figure
     from toolbox.analysis.loops import design_loops
     from toolbox.design import load_design
 
     out, run = reports
     entry = next(e for e in run.entries if e.slug == "seed-ackermann_speed")
     design = load_design(SPEED)
-    channels = plots.step_data(design_loops(design)["speed"], design)
+    channels = step_figure.step_data(design_loops(design)["speed"], design)
     rows = rows_by_first(parse(out / entry.slug / "report.html").tables["step-speed"])
     info = channels[0].linear_info
     assert float(rows["rise time 10-90 %"][1][1]) == info.rise_time_s
@@ -371,9 +371,9 @@ def test_comparison_table_is_compare(folders, monkeypatch):
     # the report's workers run interpreted (report/build.py); so does this comparison: the
     # MPC's default jit = "auto" would otherwise compile here, equal only to rounding
     monkeypatch.setenv("WMR_TOOLBOX_COMPILE", "0")
-    compare = pytest.importorskip("toolbox.compare", reason="toolbox.compare (issue 4) absent")
+    compare = pytest.importorskip("toolbox.workflows.compare", reason="workflows absent")
     from toolbox.design import load_design
-    from toolbox.report.pages import LIMIT_METRICS
+    from toolbox.report.comparison_section import LIMIT_METRICS
 
     for path in (MPC, ROOT / "designs" / "compare" / "ackermann_polar.toml"):
         design = load_design(path)
@@ -409,7 +409,7 @@ def test_comparison_table_is_compare(folders, monkeypatch):
 def test_every_loop_has_its_figures(folders):
     from toolbox.analysis.loops import design_loops
     from toolbox.design import load_design
-    from toolbox.report.pages import same_loop
+    from toolbox.report.loop_section import same_loop
 
     for path, folder in folders.items():
         design = load_design(path)
@@ -436,7 +436,7 @@ def test_every_loop_has_its_figures(folders):
 
 def test_root_locus_goal_region_comes_from_the_pole_requirements():
     from toolbox.design import load_design
-    from toolbox.report.pages import goals_for
+    from toolbox.report.loop_section import goals_for
 
     design = load_design(ROOT / "designs/designed/ackermann_speed_rootlocus.toml")
     assert goals_for(design, "speed") == {"zeta": 0.65, "wn": 3.5}
@@ -545,17 +545,18 @@ def test_an_unstable_loop_reads_unstable_wherever_a_margin_would_be(unstable_pag
 
 @needs_check
 def test_unstable_figures_say_so_in_their_titles_and_mark_no_margin(unstable_page):
-    from toolbox.analysis import plots
+    from toolbox.analysis import plots, step_figure
     from toolbox.analysis.loops import design_loops
     from toolbox.design import load_design
-    from toolbox.sim.plotting import text_problems
+    from toolbox.figures import text_problems
 
     path, _ = unstable_page
     design = load_design(path)
     loop = design_loops(design)["speed"]
     assert plots.unstable_bases(loop) == ("as implemented",)
     figures = {"bode": plots.bode_figure(loop), "root_locus": plots.root_locus_figure(loop),
-               "nyquist": plots.nyquist_figure(loop), "step": plots.step_figure(loop, design)}
+               "nyquist": plots.nyquist_figure(loop),
+               "step": step_figure.step_figure(loop, design)}
     for name, fig in figures.items():
         titles = " ".join(t.get_text() for t in fig.findobj(
             lambda a: hasattr(a, "get_text")) if t.get_text())

@@ -10,8 +10,8 @@ import pytest
 from tests_helpers import ROOT
 
 from toolbox.design import load_design
-from toolbox.run import run_design
 from toolbox.sim.simulator import simulate
+from toolbox.workflows.run import run_design
 
 
 def test_divergent_gains_stop_the_run_and_say_when(seed_designs):
@@ -37,8 +37,8 @@ def test_nan_is_reported_as_non_finite(seed_designs):
 
 
 def test_plot_returns_its_handles(seed_designs):
-    from toolbox.run import run_design
-    from toolbox.sim.plotting import text_problems
+    from toolbox.figures import text_problems
+    from toolbox.workflows.run import run_design
 
     r = run_design(seed_designs["diffdrive_trajectory"])
     h = r.plot()
@@ -71,7 +71,7 @@ def test_plot_returns_its_handles(seed_designs):
 def test_turn_in_place_plots_its_heading(seed_designs):
     """The seed wheel-speed design turns in place (left -1, right +1 m/s): its path is a point,
     so the overview shows the heading over time instead of a dot."""
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     r = run_design(seed_designs["diffdrive_wheel_speed"])
     h = r.plot()
@@ -84,7 +84,7 @@ def test_turn_in_place_plots_its_heading(seed_designs):
 def test_python_control_conventions(seed_designs):
     """time; states / inputs / outputs / references by name and as (signal, time) arrays;
     every signal in exactly one group; labels as python-control names them."""
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     r = run_design(seed_designs["diffdrive_trajectory"])
     np.testing.assert_array_equal(r.time, r["t"])
@@ -103,7 +103,7 @@ def test_python_control_conventions(seed_designs):
 def test_to_pandas_and_its_message_without_pandas(seed_designs, monkeypatch):
     import sys
 
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     r = run_design(seed_designs["ackermann_polar"])
     pd = pytest.importorskip("pandas")
@@ -135,7 +135,7 @@ def test_short_repr_and_compact_mpc_meta():
 
 
 def test_summary_and_notebook_view(seed_designs):
-    from toolbox.run import run_design
+    from toolbox.workflows.run import run_design
 
     r = run_design(seed_designs["ackermann_polar"])
     s = r.summary()
@@ -154,8 +154,8 @@ def test_summary_and_notebook_view(seed_designs):
 def test_design_and_comparison_render_in_a_notebook(seed_designs):
     from tests_helpers import ROOT
 
-    from toolbox.compare import compare_design
     from toolbox.design import load_design
+    from toolbox.workflows.compare import compare_design
 
     html = seed_designs["ackermann_polar"]._repr_html_()
     assert "Design ackermann_polar" in html and 'src="data:image/png;base64,' in html
@@ -300,7 +300,7 @@ def test_a_diverged_run_exits_1_and_keeps_its_outputs(tmp_path, capsys):
 
 
 def test_the_mpc_runs_no_pid_loop_so_no_instability_is_claimed():
-    from toolbox.run import unstable_loops
+    from toolbox.workflows.run import unstable_loops
 
     design = load_design(ROOT / "designs" / "compare" / "f1tenth_point.toml")
     assert design.controller == "mpc"

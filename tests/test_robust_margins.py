@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from toolbox.analysis.check import check_design
 from toolbox.analysis.loops import design_loops
 from toolbox.analysis.margins import margins, mimo_disk_margin
 from toolbox.controllers.pid import PIDGains
@@ -18,6 +17,7 @@ from toolbox.model.params import AckermannParams, DiffDriveParams, Robot
 from toolbox.robust.batched_loops import ackermann_loop_stacks, diffdrive_loop_stacks
 from toolbox.robust.batched_margins import mimo_disk_margins, siso_margins
 from toolbox.sim.references import CarSpeedReference, WheelSpeedReference
+from toolbox.workflows.check import check_design
 
 KEYS = ("gain_margin_db", "phase_margin_deg", "delay_margin_s", "modulus_margin",
         "disk_margin")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from toolbox.design import load_design
-from toolbox.robust.report import robustness_content
+from toolbox.robust.report import report_sweep, robustness_content
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -16,7 +16,7 @@ def test_content_has_the_yield_table_worst_parameters_sensitivity_and_figures(tm
                                                                    "duration = 2.0")
     path = tmp_path / "a.toml"
     path.write_text(text)
-    content = robustness_content(load_design(path))
+    content = robustness_content(report_sweep(load_design(path)))
     headers, rows = content.yields
     assert headers[:3] == ("requirement", "limit", "yield")
     assert [r[0] for r in rows][1] == "speed.implemented.gain_margin_db"

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolbox.analysis.check import check_design
 from toolbox.design import load_design
 from toolbox.robust.batchc import generate
 from toolbox.robust.evaluate import Evaluator
 from toolbox.robust.sampling import draw, sample_robot
 from toolbox.robust.scenario import BatchRunner
+from toolbox.workflows.check import check_design
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from toolbox.analysis.check import check_design
 from toolbox.cli import main
 from toolbox.design import load_design
 from toolbox.robust import sweep_design
 from toolbox.robust.sampling import sample_robot
+from toolbox.workflows.check import check_design
 
 ROOT = Path(__file__).resolve().parent.parent
 LOW, HIGH = 6.0, 16.0  # kg: the one uncertain parameter of the monotone design

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolbox.analysis.check import step_metrics
 from toolbox.analysis.loops import ackermann_loop
 from toolbox.analysis.margins import margins
+from toolbox.analysis.verdicts import step_metrics
 from toolbox.design import load_design
 from toolbox.robust import sweep_design
 from toolbox.robust.evaluate import Evaluator

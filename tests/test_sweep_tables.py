@@ -17,7 +17,7 @@ import pytest
 from toolbox.design import load_design
 from toolbox.robust import sweep_design
 from toolbox.robust.sampling import sample_robot
-from toolbox.run import run_design
+from toolbox.workflows.run import run_design
 
 ROOT = Path(__file__).resolve().parent.parent
 # the seed's wheel-speed PIs, fixed, on robots from 2 g to 1 kg: below about 0.3 kg the wheel
@@ -109,12 +109,10 @@ def test_json_has_no_nan_and_says_why_a_value_is_null(swept):
 
 
 def test_the_report_section_says_the_same(swept):
-    from toolbox.robust import gate
-    from toolbox.robust.report import SEARCH_ITERATIONS, robustness_content
+    from toolbox.robust.report import robustness_content
 
-    design, sw = swept
-    gate._MEMO[(str(design.path), design.source, SEARCH_ITERATIONS)] = sw  # no second sweep
-    content = robustness_content(design)
+    _, sw = swept
+    content = robustness_content(sw)  # the section lays out the sweep it is given
     headers, rows = content.yields
     by_name = {row[0]: dict(zip(headers, row, strict=True)) for row in rows}
     assert by_name[SCENARIO]["worst"] == "diverged"

@@ -14,13 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from toolbox.analysis.check import check_design
 from toolbox.analysis.design_io import margin_text
 from toolbox.analysis.loops import design_loops
 from toolbox.analysis.margins import frequency_grid, margins, with_delay
 from toolbox.analysis.perturbed import closed_loop_unstable, common_margins
 from toolbox.cli import main
 from toolbox.design import load_design
+from toolbox.workflows.check import check_design
 
 ROOT = Path(__file__).resolve().parent.parent
 

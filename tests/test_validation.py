@@ -329,7 +329,7 @@ def test_exit_codes_of_check_mean_one_thing(tmp_path, capsys, monkeypatch):
     # a numerical failure inside the analysis of a valid design: the toolbox's own error
     import numpy as np
 
-    import toolbox.analysis.check as check
+    import toolbox.workflows.check as check
 
     def singular(*args, **kwargs):
         raise np.linalg.LinAlgError("Singular matrix")
@@ -342,14 +342,14 @@ def test_exit_codes_of_check_mean_one_thing(tmp_path, capsys, monkeypatch):
 
 
 def test_an_internal_error_is_exit_3_with_the_traceback_saved(tmp_path, capsys, monkeypatch):
-    import toolbox.run
+    import toolbox.workflows.run
 
     monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path / "cache"))
 
     def bug(*args, **kwargs):
         return {}["no such key"]
 
-    monkeypatch.setattr(toolbox.run, "run_design", bug)
+    monkeypatch.setattr(toolbox.workflows.run, "run_design", bug)
     csv = tmp_path / "run.csv"
     assert main(["simulate", str(SEED / "ackermann_speed.toml"), "--csv", str(csv)]) == 3
     err = capsys.readouterr().err
@@ -366,15 +366,15 @@ def test_an_internal_error_is_exit_3_with_the_traceback_saved(tmp_path, capsys, 
 def test_numerical_warnings_are_one_note_not_raw(capsys, monkeypatch):
     import warnings
 
-    import toolbox.run
+    import toolbox.workflows.run
 
-    real = toolbox.run.run_design
+    real = toolbox.workflows.run.run_design
 
     def noisy(design, **kwargs):
         warnings.warn("overflow encountered in matmul", RuntimeWarning, stacklevel=1)
         return real(design, **kwargs)
 
-    monkeypatch.setattr(toolbox.run, "run_design", noisy)
+    monkeypatch.setattr(toolbox.workflows.run, "run_design", noisy)
     assert main(["simulate", str(SEED / "ackermann_speed.toml")]) == 0
     err = capsys.readouterr().err
     assert err.strip() == ("toolbox simulate: note: 1 warning(s) of the numerical libraries "
@@ -391,12 +391,12 @@ def test_report_exit_codes_and_no_errored_stage_shown_as_pass(tmp_path, capsys, 
     capsys.readouterr()
     # an internal error in a stage: exit 3, the design is an error (not a pass), and one line
     # says where the traceback is
-    import toolbox.compare
+    import toolbox.workflows.compare
 
     def bug(*args, **kwargs):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(toolbox.compare, "compare_design", bug)
+    monkeypatch.setattr(toolbox.workflows.compare, "compare_design", bug)
     design = tmp_path / "with_mpc.toml"
     design.write_text(_edit(ACK_MPC, "duration = 10.0", "duration = 1.0")
                       .replace("final_position_error_m = 0.01", "final_position_error_m = 10"))

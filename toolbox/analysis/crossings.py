@@ -21,10 +21,9 @@ with no crossing proves the peak lies below it.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
-from scipy.linalg import eig, matrix_balance
+from scipy.linalg import eig
 
 from toolbox.analysis.brent import bounded_minimum, brent_root
 from toolbox.analysis.freqresp import FrequencyResponse
@@ -42,29 +41,6 @@ ZERO_MAGNITUDE = 1e-12
 CANDIDATE_TOL = 1e-4  # |Re s| / |s| (|ln|z|| / |arg z|) below which an eigenvalue is tried
 BRACKETS = (1e-9, 1e-7, 1e-5, 1e-3, 1e-2, 5e-2)  # relative half-widths tried around a candidate
 PEAK_RTOL = 1e-10
-
-
-def balance(ss: StateSpaceData) -> StateSpaceData:
-    """The same loop in a diagonally balanced realisation: [[A, b], [c, d]] balanced as one
-    matrix, for better-conditioned eigenvalues. For one channel the input/output scaling
-    cancels in L; for p channels L becomes T^-1 L T (T diagonal): the same eigenvalues of L
-    and the same closed loops under a common factor g I."""
-    n = ss.a.shape[0]
-    if n == 0:
-        return ss
-    aug = np.block([[ss.a, ss.b], [ss.c, ss.d]])
-    if not np.all(np.isfinite(aug)):
-        return ss
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # scipy's cast of a huge exponent
-        _, (scale, _perm) = matrix_balance(aug, permute=False, separate=True)
-    if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
-        return ss
-    t, t_in, t_out = scale[:n], scale[n:], scale[n:]
-    a = ss.a * (t[None, :] / t[:, None])
-    b = ss.b * (t_in[None, :] / t[:, None])
-    c = ss.c * (t[None, :] / t_out[:, None])
-    return StateSpaceData(a, b, c, ss.d * (t_in[None, :] / t_out[:, None]), ss.dt)
 
 
 def top_frequency(ss: StateSpaceData) -> float:

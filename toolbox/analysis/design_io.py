@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from toolbox.analysis.margins import MarginSet
 from toolbox.analysis.tuning import TuningResult
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
 
 
 def margin_text(m: MarginSet) -> str:
@@ -38,7 +42,7 @@ def _margin_line(label: str, m: MarginSet) -> str:
     return f"  {label:12s} {margin_text(m)}"
 
 
-def describe(design, r: TuningResult) -> str:
+def describe(design: Design, r: TuningResult) -> str:
     goals = ", ".join(f"{k} = {v:.6g}" for k, v in r.goals.items())
     got = ", ".join(f"{k} = {v:.6g}" if math.isfinite(v) else f"{k} = none"
                     for k, v in r.achieved.items()

@@ -3,9 +3,10 @@ limit_excess_max_pct`` and the warning of ``toolbox check``.
 
 The declared limits are those that bind the controller that runs: for the MPC its
 ``control.mpc.limits`` (which default to ``[control.limits]``), for polar+PID and the PID
-speed loops ``[control.limits]`` (``design/limits_section.py``); a design without either
-declares none. Each limit is judged on the signal the plant logs at every simulation step
-(rows 1..N of the run, as ``toolbox.compare`` judges its named violations):
+speed loops ``[control.limits]`` (the rule's one home: ``design/bindings.py``); a design
+without either declares none. Each limit is judged on the signal the plant logs at every
+simulation step (rows 1..N of the run; ``analysis.run_metrics`` judges the named violations of
+``toolbox compare`` by the same functions, ``run_excess``):
 
 - ``torque`` [N m]: abs(tau) - torque, on ``tau`` (car) or each of ``tau_left``,
   ``tau_right``;
@@ -24,26 +25,19 @@ excess is the largest of these percentages over the declared limits.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from toolbox.design.bindings import DeclaredLimit, declared_limits
+from toolbox.formatting import finite_or_none
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+
 WARN_EXCESS_PCT = 2.0  # % of a limit beyond which `toolbox check` warns (issue 11: "within 2 %")
-
-
-@dataclass(frozen=True)
-class DeclaredLimit:
-    """One limit: ``name`` (as in ``[control.limits]``), its ``value`` (SI, > 0 except a
-    ``speed_min`` <= 0), the ``signals`` it is judged on, how (``rule``), and its ``unit``."""
-
-    name: str
-    value: float
-    signals: tuple[str, ...]
-    rule: str  # "abs" | "upper" | "lower" | "rate"
-    unit: str
-    period: float = 0.0  # rate limits on a command: the controller's period [s]
 
 
 @dataclass(frozen=True)
@@ -74,40 +68,8 @@ class WorstExcess:
     def to_json(self) -> dict:
         return {"limit": self.limit.name, "limit_value": self.limit.value,
                 "signal": self.signal, "unit": self.limit.unit,
-                "excess": float(self.excess), "excess_pct": _finite(self.pct),
+                "excess": float(self.excess), "excess_pct": finite_or_none(self.pct),
                 "reached": float(self.reached), "time_s": float(self.time)}
-
-
-def declared_limits(design) -> tuple[DeclaredLimit, ...]:
-    """The limits binding the controller ``design`` runs (module docstring); () when it
-    declares none."""
-    car = design.kind == "ackermann"
-    dt = design.simulation.dt
-    if design.controller == "mpc" and design.mpc is not None:
-        lim = design.mpc.limits
-        steering, period = lim.steering, design.mpc.period
-    elif design.limits is not None:
-        lim = design.limits
-        steering, period = lim.steering, dt
-    else:
-        return ()
-    torques = ("tau",) if car else ("tau_left", "tau_right")
-    out = []
-
-    def add(name: str, value: float | None, signals: tuple[str, ...], rule: str, unit: str,
-            per: float = 0.0) -> None:
-        if value is not None and math.isfinite(value):
-            out.append(DeclaredLimit(name, float(value), signals, rule, unit, per))
-
-    add("torque", lim.torque, torques, "abs", "N m")
-    add("speed_max", lim.speed_max, ("v",), "upper", "m/s")
-    add("speed_min", lim.speed_min, ("v",), "lower", "m/s")
-    if car:
-        add("steering", steering, ("steering",), "abs", "rad")
-        add("steering_rate", lim.steering_rate, ("steering",), "rate", "rad/s", period)
-    else:
-        add("omega", lim.omega, ("omega",), "abs", "rad/s")
-    return tuple(out)
 
 
 def signals_needed(limits: tuple[DeclaredLimit, ...], available: tuple[str, ...]
@@ -178,7 +140,7 @@ def _all(limits, series, dt):
     return pcts, excesses, names, steps
 
 
-def worst_excess(design, result) -> WorstExcess | None:
+def worst_excess(design: Design, result) -> WorstExcess | None:
     """The worst excess of one run (a ``SimulationResult``) over the limits ``design``
     declares for its controller; None when it declares none or the run has no step."""
     limits = declared_limits(design)
@@ -200,5 +162,20 @@ def worst_excess(design, result) -> WorstExcess | None:
                        float(result.t[1 + step]))
 
 
-def _finite(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
+def run_excess(limits: tuple[DeclaredLimit, ...], result, dt: float
+               ) -> tuple[dict[str, tuple[float, float]], dict[str, np.ndarray]]:
+    """One run (a ``SimulationResult``) against ``limits``: per limit name (its excess in the
+    limit's unit, at least 0; that excess in % of the limit), and per limit name the excess at
+    every step (rows 1..N; the largest over the limit's signals; NaN as -inf)."""
+    if not limits:
+        return {}, {}
+    names = signals_needed(limits, tuple(result.names))
+    series = {n: result[n][1:][None, :] for n in names}
+    pcts, excesses, _, steps = _all(limits, series, dt)
+    worst = {lim.name: (float(ex[0]), float(p[0]))
+             for lim, ex, p in zip(limits, excesses, pcts, strict=True)}
+    per_step = {}
+    for lim, over in zip(limits, steps, strict=True):
+        flat = np.where(np.isnan(over[:, 0, :]), -np.inf, over[:, 0, :])
+        per_step[lim.name] = flat.max(axis=0) if flat.shape[1] else np.zeros(0)
+    return worst, per_step

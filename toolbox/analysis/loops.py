@@ -72,10 +72,8 @@ class StateSpaceData:
 
     @cached_property
     def balanced(self) -> StateSpaceData:
-        """The same loop diagonally balanced (``crossings.balance``), computed once: the
-        crossing searches, the peak search and both Kronecker forms of a loop each ask."""
-        from toolbox.analysis.crossings import balance
-
+        """The same loop diagonally balanced (``balance``), computed once: the crossing
+        searches, the peak search and both Kronecker forms of a loop each ask."""
         return balance(self)
 
     def to_control(self, **names: object) -> ct.StateSpace:
@@ -256,6 +254,33 @@ def _series_continuous(ap: np.ndarray, bp: np.ndarray, cp: np.ndarray,
 
 
 # ---- loops of a design -------------------------------------------------------------------
+def balance(ss: StateSpaceData) -> StateSpaceData:
+    """The same loop in a diagonally balanced realisation: [[A, b], [c, d]] balanced as one
+    matrix, for better-conditioned eigenvalues. For one channel the input/output scaling
+    cancels in L; for p channels L becomes T^-1 L T (T diagonal): the same eigenvalues of L
+    and the same closed loops under a common factor g I."""
+    n = ss.a.shape[0]
+    if n == 0:
+        return ss
+    aug = np.block([[ss.a, ss.b], [ss.c, ss.d]])
+    if not np.all(np.isfinite(aug)):
+        return ss
+    import warnings
+
+    from scipy.linalg import matrix_balance
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # scipy's cast of a huge exponent
+        _, (scale, _perm) = matrix_balance(aug, permute=False, separate=True)
+    if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+        return ss
+    t, t_in, t_out = scale[:n], scale[n:], scale[n:]
+    a = ss.a * (t[None, :] / t[:, None])
+    b = ss.b * (t_in[None, :] / t[:, None])
+    c = ss.c * (t[None, :] / t_out[:, None])
+    return StateSpaceData(a, b, c, ss.d * (t_in[None, :] / t_out[:, None]), ss.dt)
+
+
 def design_loops(design: Design, gains: PIDGains | None = None) -> dict[str, Loop]:
     """Every loop of ``design`` by name (see LOOP_NAMES); ``gains`` replaces its PID gains.
     The implemented loops include the design's compute delay (``Design.delay_steps``)."""

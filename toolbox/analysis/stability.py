@@ -95,3 +95,19 @@ def continuous_equivalent(a: np.ndarray, dt: float) -> np.ndarray:
     out = np.empty(w.shape, dtype=complex)  # parts divided apart: -inf (z = 0) must not NaN
     out.real, out.imag = w.real / dt, w.imag / dt
     return out
+def pole_damping(poles: np.ndarray, dt: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(zeta, omega_n [rad/s]) of each closed-loop pole; discrete poles through s = ln(z) / dt.
+
+    A pole at s = 0 (or z = 1) has zeta = 0 and omega_n = 0; a discrete pole at z = 0 (a pure
+    delay, infinitely fast) has zeta = 1 and omega_n = inf.
+    """
+    poles = np.asarray(poles, dtype=complex)
+    if dt > 0:
+        with np.errstate(divide="ignore", invalid="ignore"):  # ln(0): masked just below
+            s = np.where(poles == 0, -np.inf, np.log(poles + 0j) / dt)
+    else:
+        s = poles
+    wn = np.abs(s)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = np.where(wn == 0, 0.0, np.where(np.isinf(wn), 1.0, -s.real / wn))
+    return zeta, wn

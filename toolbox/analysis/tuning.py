@@ -25,6 +25,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from toolbox.analysis.loops import Loop, StateSpaceData, loop_of
 from toolbox.analysis.margins import MarginSet, margins
 from toolbox.controllers.pid import PIDGains
 from toolbox.errors import SolverError, ToolboxError
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
 
 
 class GoalError(ToolboxError, ValueError):
@@ -81,7 +85,7 @@ def _pi_at(gains: PIDGains, point: complex, dt: float) -> complex:
     return gains.kp + gains.ki * _q(point, dt)
 
 
-def _solve(design, loop_name: str, basis: str, point: complex, target_l: complex,
+def _solve(design: Design, loop_name: str, basis: str, point: complex, target_l: complex,
            start: PIDGains) -> PIDGains:
     """PI gains with L(point) = target_l on ``basis``, iterated where P depends on the gains."""
     if loop_of(design, loop_name).channels != 1:
@@ -129,7 +133,7 @@ def _check_gains(gains: PIDGains, what: str) -> None:
                         f"{gains.kp:.4g}, ki = {gains.ki:.4g})")
 
 
-def _result(design, loop_name, method, basis, gains, goals, achieved_extra) -> TuningResult:
+def _result(design: Design, loop_name, method, basis, gains, goals, achieved_extra) -> TuningResult:
     loop: Loop = loop_of(design, loop_name, gains)
     ss = loop.continuous_ss if basis == "continuous" else loop.implemented_ss
     poles = ss.closed_loop_poles()
@@ -138,7 +142,7 @@ def _result(design, loop_name, method, basis, gains, goals, achieved_extra) -> T
                         tuple(complex(p) for p in poles), achieved_extra(ss, poles, mc, mi))
 
 
-def design_root_locus(design, loop_name: str, zeta: float, wn: float,
+def design_root_locus(design: Design, loop_name: str, zeta: float, wn: float,
                       basis: str = "continuous") -> TuningResult:
     """PI gains placing a closed-loop pair at damping ``zeta`` and natural frequency ``wn``:
     a complex pair for 0 < zeta < 1, two real poles -wn (zeta -+ sqrt(zeta^2 - 1)) for
@@ -188,7 +192,7 @@ def design_root_locus(design, loop_name: str, zeta: float, wn: float,
     return res
 
 
-def _solve_real_pair(design, loop_name: str, basis: str, points: list[complex],
+def _solve_real_pair(design: Design, loop_name: str, basis: str, points: list[complex],
                      start: PIDGains) -> PIDGains:
     """PI gains with L(p) = -1 at two real points (two real equations for kp, ki), iterated
     where the plant depends on the gains."""
@@ -217,7 +221,7 @@ def _solve_real_pair(design, loop_name: str, basis: str, points: list[complex],
                       "converge (the loop's plant depends on the gains)")
 
 
-def design_bode(design, loop_name: str, crossover: float, phase_margin_deg: float,
+def design_bode(design: Design, loop_name: str, crossover: float, phase_margin_deg: float,
                 basis: str = "continuous") -> TuningResult:
     """PI gains giving |L(j wc)| = 1 with phase margin ``phase_margin_deg`` at ``crossover``."""
     if not (crossover > 0 and math.isfinite(crossover)):
@@ -258,7 +262,7 @@ def design_bode(design, loop_name: str, crossover: float, phase_margin_deg: floa
     return res
 
 
-def _start(design) -> PIDGains:
+def _start(design: Design) -> PIDGains:
     g = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
     return g
 
@@ -308,11 +312,11 @@ def linear_step(ss: StateSpaceData, horizon_s: float, points: int = 4000
     return np.arange(points + 1) * h, y
 
 
-def predicted_step(design, loop_name: str, gains: PIDGains, basis: str, horizon_s: float
+def predicted_step(design: Design, loop_name: str, gains: PIDGains, basis: str, horizon_s: float
                    ) -> tuple[float, float]:
     """(overshoot [%], 2 % settling time [s]) of the loop's linear unit step on ``basis``
     (NaN settling: not settled within ``horizon_s``)."""
-    from toolbox.analysis.plots import step_info
+    from toolbox.analysis.step_metrics import step_info
 
     loop = loop_of(design, loop_name, gains)
     ss = loop.continuous_ss if basis == "continuous" else loop.implemented_ss
@@ -321,7 +325,7 @@ def predicted_step(design, loop_name: str, gains: PIDGains, basis: str, horizon_
     return info.overshoot_pct, info.settling_time_s
 
 
-def design_step_goals(design, loop_name: str, overshoot_pct: float, settling_s: float,
+def design_step_goals(design: Design, loop_name: str, overshoot_pct: float, settling_s: float,
                       basis: str = "continuous") -> TuningResult:
     """PI gains whose linear step on ``basis`` has at most ``overshoot_pct`` [%] overshoot and
     settles (2 %) within ``settling_s`` [s]: root-locus pole placement, starting from the

@@ -38,17 +38,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from toolbox.analysis.report_io import (
+    from toolbox.cli import say, warn_design
+    from toolbox.design import load_design
+    from toolbox.errors import ToolboxError
+    from toolbox.outputs import atomic_write_text, check_outputs
+    from toolbox.workflows.check import check_runs
+    from toolbox.workflows.check_output import (
         collect_design_files,
         format_table,
         json_text,
         junit_xml,
     )
-    from toolbox.cli import say, warn_design
-    from toolbox.design import load_design
-    from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write_text, check_outputs
-    from toolbox.run import check_runs
 
     if args.jobs is not None and args.jobs < 1:
         raise ToolboxError(f"--jobs must be at least 1, got {args.jobs}")

@@ -29,11 +29,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from toolbox.cli import warn_design
-    from toolbox.compare import compare_design
     from toolbox.design import load_design
     from toolbox.errors import ToolboxError
     from toolbox.outputs import atomic_write_text, check_outputs
-    from toolbox.run import PLOT_SUFFIXES
+    from toolbox.workflows.compare import compare_design
+    from toolbox.workflows.run import PLOT_SUFFIXES
 
     if not (args.tolerance > 0 and math.isfinite(args.tolerance)):
         raise ToolboxError(f"--tolerance must be finite and > 0, got {args.tolerance!r}")
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         atomic_write_text(args.json, json.dumps(comparison.to_json(), indent=2) + "\n")
     if plot is not None:
-        from toolbox.sim.plotting import save_figure
+        from toolbox.figures import save_figure
 
         figures = comparison.figures()
         save_figure(figures["xy"], plot)

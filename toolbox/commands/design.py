@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from toolbox.analysis import plots
         from toolbox.analysis.loops import loop_of as get_loop
-        from toolbox.sim.plotting import save_figure
+        from toolbox.figures import save_figure
 
         loop = get_loop(design, args.loop, result.gains)
         if args.method == "rootlocus":

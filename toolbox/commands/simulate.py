@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from toolbox.design import load_design
     from toolbox.errors import ExitCode
     from toolbox.outputs import check_outputs
-    from toolbox.run import output_checks, run_design, unstable_text, write_outputs
+    from toolbox.workflows.run import output_checks, run_design, unstable_text, write_outputs
 
     check_outputs(output_checks(args.csv, args.plot))  # before any work: all or nothing
     design = load_design(args.design)

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_text(args.json, json.dumps(result.to_json(), indent=2, allow_nan=False)
                           + "\n")
     if plot is not None:
-        from toolbox.sim.plotting import save_figure
+        from toolbox.figures import save_figure
 
         figures = result.figures()
         save_figure(figures["histograms"], plot)

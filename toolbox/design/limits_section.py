@@ -30,27 +30,19 @@ every command, not only ``toolbox compare``, so that they all accept the same fi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from toolbox.controllers.limits import Limits
+from toolbox.design.bindings import declared_limits, unlike_limits
 from toolbox.design.rules import cross_rule
 from toolbox.design.tomlread import Table
 from toolbox.errors import DesignError
 
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+
 DELAYS = ("none", "period")
 ACTUATOR_KEYS = ("steering_rate_limit_deg_s", "steering_time_constant")
-
-
-@dataclass(frozen=True)
-class ControlLimits:
-    """The shared limits (SI, rad); inf / None where not declared."""
-
-    torque: float = math.inf
-    speed_max: float = math.inf
-    speed_min: float = -math.inf
-    omega: float = math.inf
-    steering: float | None = None
-    steering_rate: float = math.inf
 
 
 def actuator_values(t: Table, kind: str) -> dict[str, float]:
@@ -69,7 +61,7 @@ def actuator_values(t: Table, kind: str) -> dict[str, float]:
     return out
 
 
-def parse_control_limits(control: Table, kind: str, robot: Any) -> tuple[ControlLimits | None,
+def parse_control_limits(control: Table, kind: str, robot: Any) -> tuple[Limits | None,
                                                                           str]:
     """``[control.limits]`` (None when absent) and ``control.compute_delay``."""
     delay = control.string("compute_delay", "none", DELAYS)
@@ -102,10 +94,11 @@ def parse_control_limits(control: Table, kind: str, robot: Any) -> tuple[Control
         rate = math.radians(t.number("steering_rate_deg_s", default_rate, positive=True,
                                      allow_inf=True))
     t.finish()
-    return ControlLimits(torque, speed_max, speed_min, omega, steering, rate), delay
+    return Limits(torque=torque, speed_max=speed_max, speed_min=speed_min, omega=omega,
+                  steering=steering, steering_rate=rate), delay
 
 
-def polar_caps(limits: ControlLimits | None, kind: str) -> tuple[float | None, float | None]:
+def polar_caps(limits: Limits | None, kind: str) -> tuple[float | None, float | None]:
     """Defaults of the polar controller's (v_max, w_max or steering_max) from the shared
     limits, None where they declare nothing."""
     if limits is None:
@@ -117,49 +110,7 @@ def polar_caps(limits: ControlLimits | None, kind: str) -> tuple[float | None, f
 
 
 # ---- like for like ---------------------------------------------------------------------------
-def unlike_limits(design: Any) -> list[str]:
-    """Where polar+PID and the MPC of ``design`` are not bound alike, one phrase each."""
-    mpc, polar = design.mpc, design.polar
-    if mpc is None or polar is None:
-        return []
-    lim = mpc.limits
-    pid = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
-    out = []
-
-    def differ(a: float, b: float) -> bool:
-        if math.isinf(a) or math.isinf(b):
-            return a != b
-        return abs(a - b) > 1e-9 * max(1.0, abs(a), abs(b))
-
-    where_pid = "control.speed" if design.kind == "ackermann" else "control.wheels"
-    if differ(pid.limit, lim.torque):
-        out.append(f"torque: {where_pid}.torque_limit = {pid.limit:g} N m, "
-                   f"control.mpc.limits.torque = {lim.torque:g} N m")
-    if differ(polar.v_max, lim.speed_max) or differ(-polar.v_max, lim.speed_min):
-        out.append(f"speed: control.polar.v_max = {polar.v_max:g} m/s, control.mpc.limits "
-                   f"speed_min/speed_max = {lim.speed_min:g}/{lim.speed_max:g} m/s")
-    if design.kind == "diffdrive":
-        if differ(polar.w_max, lim.omega):
-            out.append(f"yaw rate: control.polar.w_max = {polar.w_max:g} rad/s, "
-                       f"control.mpc.limits.omega = {lim.omega:g} rad/s")
-    else:
-        stop = design.robot.nominal.steering_limit
-        mpc_steer = stop if lim.steering is None else lim.steering
-        if differ(polar.w_max, mpc_steer):
-            out.append(f"steering: control.polar.steering_max_deg = "
-                       f"{math.degrees(polar.w_max):g}, control.mpc.limits.steering_deg = "
-                       f"{math.degrees(mpc_steer):g}")
-        # polar+PID's steering moves no faster than its command rate limit nor the actuator
-        loop_rate = min(design.limits.steering_rate if design.limits is not None else math.inf,
-                        design.robot.true.steering_rate_limit)
-        if differ(loop_rate, lim.steering_rate):
-            out.append(f"steering rate: polar+PID {math.degrees(loop_rate):g} deg/s, "
-                       f"control.mpc.limits.steering_rate_deg_s = "
-                       f"{math.degrees(lim.steering_rate):g}")
-    return out
-
-
-def require_like_for_like(design: Any) -> None:
+def require_like_for_like(design: Design) -> None:
     """``DesignError`` (one line) unless both controllers are bound alike or the design says
     the difference is meant (``control.mpc.allow_unlike_limits = true``)."""
     if design.mpc is None or design.mpc.allow_unlike_limits:
@@ -173,17 +124,15 @@ def require_like_for_like(design: Any) -> None:
 
 
 @cross_rule
-def limits_bind_both_controllers(design: Any) -> None:
+def limits_bind_both_controllers(design: Design) -> None:
     """A design with polar+PID and an MPC binds both alike (``require_like_for_like``)."""
     require_like_for_like(design)
 
 
 @cross_rule
-def limit_excess_needs_limits(design: Any) -> None:
+def limit_excess_needs_limits(design: Design) -> None:
     """``requirements.scenario.limit_excess_max_pct`` needs a limit to judge: one declared
-    for the controller that runs (``analysis/limit_excess.py``)."""
-    from toolbox.analysis.limit_excess import declared_limits
-
+    for the controller that runs (``design/bindings.py``)."""
     req = design.requirements
     if req is None or req.scenario is None or req.scenario.limit_excess_max_pct is None:
         return

@@ -32,13 +32,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from toolbox.design.limits_section import ControlLimits
+from toolbox.controllers.limits import Limits
 from toolbox.design.tomlread import Table
 from toolbox.mpc.settings import (
     QP_SOLVERS,
     RTI_ITERATIONS,
     SOLVERS,
-    MpcLimits,
     MpcSettings,
     MpcTerminal,
     MpcWeights,
@@ -53,7 +52,7 @@ OTHER_KIND = {"diffdrive": "the Ackermann car", "ackermann": "the differential d
 
 
 def parse_mpc(table: Table, kind: str, dt: float, robot: Any = None,
-              shared: ControlLimits | None = None, compute_delay: str = "none"
+              shared: Limits | None = None, compute_delay: str = "none"
               ) -> MpcSettings:
     """Read and check ``[control.mpc]`` for a robot of ``kind`` simulated at ``dt`` [s];
     ``shared`` (``[control.limits]``) gives the limits' defaults, ``robot`` the stops that
@@ -83,7 +82,7 @@ def parse_mpc(table: Table, kind: str, dt: float, robot: Any = None,
     limits_t = table.table("limits", required=shared is None)
     limits = _limits(limits_t if limits_t is not None else Table({}, table.where,
                                                                  table.key("limits")),
-                     kind, shared or ControlLimits(), robot)
+                     kind, shared or Limits(), robot)
     if qp_solver == "qrqp" and _has_state_bounds(limits):
         # measured with CasADi 3.8.2: on a speed-bounded Ackermann QP qrqp reported success
         # with a step breaking the bounds by 1.84 (HPIPM and DAQP agreed to 1e-13)
@@ -121,12 +120,12 @@ def _weights(t: Table | None, parent: Table, name: str, keys: dict, kind: str,
     return values
 
 
-def _has_state_bounds(limits: MpcLimits) -> bool:
+def _has_state_bounds(limits: Limits) -> bool:
     return any(math.isfinite(v) for v in (limits.speed_min, limits.speed_max, limits.omega,
                                           limits.steering_rate))
 
 
-def _limits(t: Table, kind: str, shared: ControlLimits, robot: Any) -> MpcLimits:
+def _limits(t: Table, kind: str, shared: Limits, robot: Any) -> Limits:
     if math.isfinite(shared.torque):
         torque = t.number("torque", shared.torque, positive=True)
     else:
@@ -146,7 +145,7 @@ def _limits(t: Table, kind: str, shared: ControlLimits, robot: Any) -> MpcLimits
                               t.data[key])
         omega = t.number("omega", shared.omega, positive=True, allow_inf=True)
         t.finish()
-        return MpcLimits(torque, None, math.inf, speed_min, speed_max, omega)
+        return Limits(torque=torque, speed_min=speed_min, speed_max=speed_max, omega=omega)
     if t.has("omega"):
         raise t.error("omega", "is for the differential drive, not the Ackermann car",
                       t.data["omega"])
@@ -159,4 +158,5 @@ def _limits(t: Table, kind: str, shared: ControlLimits, robot: Any) -> MpcLimits
                         allow_inf=True)
     t.finish()
     steering = None if steering_deg is None else math.radians(steering_deg)
-    return MpcLimits(torque, steering, math.radians(rate_deg), speed_min, speed_max)
+    return Limits(torque=torque, steering=steering, steering_rate=math.radians(rate_deg),
+                  speed_min=speed_min, speed_max=speed_max)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from toolbox.controllers.pid import PIDGains
 from toolbox.controllers.polar import PolarGains
@@ -13,6 +13,12 @@ from toolbox.model.params import Robot
 from toolbox.model.sensors import EncoderMode
 from toolbox.sim.closedloop import ClosedLoop, Integrator
 from toolbox.sim.references import Reference
+
+if TYPE_CHECKING:
+    from toolbox.controllers.limits import Limits
+    from toolbox.design.requirements import Requirements
+    from toolbox.design.uncertainty_section import RobustRequirements, Uncertainty
+    from toolbox.mpc.settings import MpcSettings
 
 Mode = Literal["seed", "accurate"]
 # What ``toolbox simulate`` (``run_design``) runs, decided once by the loader:
@@ -51,14 +57,14 @@ class Design:
     wheel_pid: PIDGains | None = None
     speed_pid: PIDGains | None = None
     polar: PolarGains | None = None
-    mpc: Any = None
-    requirements: Any = None
+    mpc: MpcSettings | None = None
+    requirements: Requirements | None = None
     source: str = field(default="", repr=False)
     controller: Controller = "polar_pid"
     warnings: tuple[str, ...] = ()
-    uncertainty: Any = None  # design/uncertainty_section.py
-    robust: Any = None
-    limits: Any = None            # ControlLimits of [control.limits] (design/limits_section.py)
+    uncertainty: Uncertainty | None = None  # design/uncertainty_section.py
+    robust: RobustRequirements | None = None  # [requirements.robust]
+    limits: Limits | None = None  # [control.limits] (design/limits_section.py)
     compute_delay: str = "none"   # "period": commands applied one controller period late
 
     @property

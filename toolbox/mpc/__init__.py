@@ -9,9 +9,9 @@ from toolbox.mpc.run import (
     simulate_mpc,
     uses_mpc,
 )
-from toolbox.mpc.settings import MpcLimits, MpcSettings, MpcTerminal, MpcWeights
+from toolbox.mpc.settings import MpcSettings, MpcTerminal, MpcWeights
 
 __all__ = [
-    "MpcController", "MpcLimits", "MpcSettings", "MpcState", "MpcTerminal", "MpcWeights",
+    "MpcController", "MpcSettings", "MpcState", "MpcTerminal", "MpcWeights",
     "Ocp", "check_mpc", "mpc_closed_loop", "mpc_controller", "simulate_mpc", "uses_mpc",
 ]

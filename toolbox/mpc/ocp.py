@@ -88,10 +88,9 @@ class Ocp:
 
     @property
     def steering_limit(self) -> float:
-        lim = self.settings.limits.steering
         if self.kind != "ackermann":
             return math.inf
-        return self.nominal.steering_limit if lim is None else lim
+        return self.settings.limits.with_steering_stop(self.nominal.steering_limit).steering
 
     # ---- index helpers on w --------------------------------------------------------------
     def x_index(self, k: int) -> slice:

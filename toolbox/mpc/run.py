@@ -44,8 +44,7 @@ def check_mpc(design: Any) -> MpcSettings:
 def steering_limit(design: Any, settings: MpcSettings) -> float:
     if design.kind != "ackermann":
         return math.inf
-    lim = settings.limits.steering
-    return design.robot.nominal.steering_limit if lim is None else lim
+    return settings.limits.with_steering_stop(design.robot.nominal.steering_limit).steering
 
 
 def mpc_closed_loop(design: Any, **changes: Any) -> ClosedLoop:

@@ -10,9 +10,10 @@ and the terminal cost ``terminal.position |p_N - p_ref|^2 + terminal.speed (v_N 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
+
+from toolbox.controllers.limits import Limits
 
 SolverKind = Literal["rti", "sqp", "ipopt"]
 QpSolverKind = Literal["auto", "hpipm", "qrqp", "daqp"]
@@ -46,20 +47,6 @@ class MpcTerminal:
 
 
 @dataclass(frozen=True)
-class MpcLimits:
-    """Constraints: |torque| <= torque [N m] (each wheel for the differential drive);
-    |steering| <= steering [rad] (None: the robot's steering stop); |d steering/dt| <=
-    steering_rate [rad/s]; speed_min <= v <= speed_max [m/s]; |omega| <= omega [rad/s]."""
-
-    torque: float
-    steering: float | None = None
-    steering_rate: float = math.inf
-    speed_min: float = -math.inf
-    speed_max: float = math.inf
-    omega: float = math.inf
-
-
-@dataclass(frozen=True)
 class MpcSettings:
     """Horizon N (samples), period T [s] (a multiple of the simulation dt), prediction RK4
     substeps per sample, the solver, whether the MPC replaces the polar controller
@@ -71,7 +58,7 @@ class MpcSettings:
 
     horizon: int
     period: float
-    limits: MpcLimits
+    limits: Limits
     weights: MpcWeights = MpcWeights()
     terminal: MpcTerminal = MpcTerminal()
     solver: SolverKind = "rti"

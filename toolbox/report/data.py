@@ -1,6 +1,8 @@
 """What a report is made of: the outcome of each stage of one design, computed once.
 
-``collect(path, ...)`` loads, simulates, checks and compares a design; a stage that fails is
+``collect(path, ...)`` loads, simulates, checks, compares and sweeps a design, each stage
+handing what it computed to the next (the loops built once, the run checked, the check's
+analysis and sweep reused by the comparison and the robustness section); a stage that fails is
 recorded as a ``Failure`` (what failed and why) instead of stopping the report.
 """
 
@@ -10,11 +12,18 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from toolbox.errors import ToolboxError
 
-STAGES = ("load", "simulate", "check", "compare")
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+    from toolbox.robust.sweep import SweepResult
+    from toolbox.sim.results import SimulationResult
+    from toolbox.workflows.check import DesignCheck
+    from toolbox.workflows.compare import Comparison
+
+STAGES = ("load", "simulate", "check", "compare", "robustness")
 
 
 @dataclass(frozen=True)
@@ -39,10 +48,11 @@ class ReportData:
     slug: str
     key: str
     provenance: dict[str, Any]
-    design: Any = None  # toolbox.design.Design when it loaded
-    result: Any = None  # toolbox.sim.results.SimulationResult
-    check: Any = None  # toolbox.analysis.check.DesignCheck
-    comparison: Any = None  # toolbox.compare.Comparison
+    design: Design | None = None  # when it loaded
+    result: SimulationResult | None = None
+    check: DesignCheck | None = None  # with the loops it analysed (``check.systems``)
+    comparison: Comparison | None = None
+    sweep: SweepResult | None = None  # the robustness section's, with the worst-case search
     failures: dict[str, Failure] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
 
@@ -65,7 +75,7 @@ class ReportData:
 
     @property
     def status_reason(self) -> str:
-        for stage in ("load", "simulate", "check", "compare"):
+        for stage in STAGES:
             failure = self.failures.get(stage)
             if failure is not None and not failure.unavailable:
                 return f"{stage} failed: {failure.message}"
@@ -116,29 +126,45 @@ def collect(path: Path, slug: str, key: str) -> ReportData:
 
         return load_design(path)
 
-    def simulate():
-        from toolbox.run import run_design
+    loops: dict | None = None
 
-        return run_design(design)
+    def simulate():
+        nonlocal loops
+        from toolbox.workflows.run import run_design
+
+        try:
+            from toolbox.analysis.loops import design_loops
+
+            loops = design_loops(design)  # built once: the run, the check and the page
+        except Exception:  # a degenerate loop: the check stage reports it
+            loops = None
+        return run_design(design, loops=loops)
 
     def check():
-        from toolbox.run import check_run
+        from toolbox.workflows.check import check_run
 
-        return check_run(design, result)  # reuses the run for scenario requirements
+        return check_run(design, result, loops=loops)  # reuses the run and the loops
 
     def compare():
-        from toolbox.compare import compare_design
+        from toolbox.workflows.compare import compare_design
 
-        return compare_design(design)
+        return compare_design(design, pid_analyses=checked.loops if checked else None)
+
+    def robustness():
+        from toolbox.robust.report import report_sweep
+
+        return report_sweep(design, checked.sweep if checked is not None else None)
 
     design = stage("load", load)
-    result = checked = comparison = None
+    result = checked = comparison = sweep = None
     if design is not None:
         result = stage("simulate", simulate)
-        checked = stage("check", check, "toolbox.analysis")
-        if getattr(design, "mpc", None) is not None:
-            comparison = stage("compare", compare, "toolbox.compare")
+        checked = stage("check", check, "toolbox.workflows.check")
+        if design.mpc is not None:
+            comparison = stage("compare", compare, "toolbox.workflows.compare")
+        if design.uncertainty is not None:
+            sweep = stage("robustness", robustness, "toolbox.robust")
 
     return ReportData(path=path, slug=slug, key=key, provenance=provenance(path), design=design,
-                      result=result, check=checked, comparison=comparison, failures=failures,
-                      seconds=seconds)
+                      result=result, check=checked, comparison=comparison, sweep=sweep,
+                      failures=failures, seconds=seconds)

@@ -25,21 +25,21 @@ DPI = 90
 
 
 def new_figure(width: float = 7.0, height: float = 4.0) -> Figure:
-    from toolbox.sim.plotting import new_figure as make
+    from toolbox.figures import new_figure as make
 
     return make(width, height)
 
 
 def lighten(fig: Figure) -> Figure:
-    """Lay out a figure drawn elsewhere once (``sim.plotting.finish``): every text inside,
+    """Lay out a figure drawn elsewhere once (``figures.finish``): every text inside,
     minor ticks of log axes dropped, no layout engine left to measure at each draw."""
-    from toolbox.sim.plotting import finish
+    from toolbox.figures import finish
 
     return finish(fig)
 
 
 def png_bytes(fig: Figure, dpi: int = DPI) -> bytes:
-    from toolbox.sim.plotting import png_bytes as encode
+    from toolbox.figures import png_bytes as encode
 
     return encode(fig, dpi)
 
@@ -53,7 +53,7 @@ def png_size(data: bytes) -> tuple[int, int]:
 
 def render(fig: Figure, dpi: int = DPI) -> tuple[bytes, list[str]]:
     """(PNG, layout problems) of ``fig`` from one draw; the figure is released afterwards."""
-    from toolbox.sim.plotting import render_png
+    from toolbox.figures import render_png
 
     data, problems = render_png(fig, dpi)
     fig.clear()
@@ -68,7 +68,7 @@ def embed(fig: Figure, name: str, caption: str, dpi: int = DPI) -> str:
 
 def embed_png(data: bytes, name: str, caption: str, problems: Sequence[str] = ()) -> str:
     """``<figure>`` holding the PNG ``data`` inline, at its own size. ``problems`` (clipped or
-    overlapping texts, from ``sim.plotting.text_problems``) are kept in ``data-layout-problems``
+    overlapping texts, from ``figures.text_problems``) are kept in ``data-layout-problems``
     for the tests that audit every figure of every page."""
     width, height = png_size(data)
     uri = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
@@ -81,7 +81,8 @@ def embed_png(data: bytes, name: str, caption: str, problems: Sequence[str] = ()
 def path_figure(result: SimulationResult) -> Figure:
     """XY plane: true path, odometry estimate (diff drive), reference and target; a turn in
     place (the path is a point) shows its heading over time instead."""
-    from toolbox.sim.plotting import draw_heading, draw_path, finish, is_turn_in_place
+    from toolbox.figures import finish
+    from toolbox.sim.plotting import draw_heading, draw_path, is_turn_in_place
 
     fig = new_figure(6.0, 5.0)
     ax = fig.subplots()
@@ -95,7 +96,8 @@ def path_figure(result: SimulationResult) -> Figure:
 
 def speeds_figure(result: SimulationResult) -> Figure:
     """Wheel speeds (true, measured, reference) or car speed [m/s]; yaw rate [rad/s] below."""
-    from toolbox.sim.plotting import draw_speed, draw_yaw_rate, finish
+    from toolbox.figures import finish
+    from toolbox.sim.plotting import draw_speed, draw_yaw_rate
 
     fig = new_figure(8.0, 5.5)
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -118,7 +120,8 @@ def command_limits(design: Design) -> dict[str, float]:
 def commands_figure(result: SimulationResult, design: Design) -> Figure:
     """Torque commands [N m] with their limits (dashed) and the time at a limit (shaded);
     the car's steering [deg] on its own axes below."""
-    from toolbox.sim.plotting import draw_steering, draw_torque, finish
+    from toolbox.figures import finish
+    from toolbox.sim.plotting import draw_steering, draw_torque
 
     limits = command_limits(design)
     car = "steering" in result
@@ -140,7 +143,7 @@ def odometry_error(result: SimulationResult) -> tuple[np.ndarray, np.ndarray]:
 
 def odometry_figure(result: SimulationResult) -> Figure:
     """Odometry position error [mm] and heading error [deg] over time."""
-    from toolbox.sim.plotting import finish
+    from toolbox.figures import finish
 
     fig = new_figure(7.0, 4.5)
     top, bottom = fig.subplots(2, 1, sharex=True)
@@ -159,7 +162,7 @@ def odometry_figure(result: SimulationResult) -> Figure:
 
 def tracking_figure(result: SimulationResult) -> Figure:
     """Distance to the reference point [m] and heading error [deg] of a position controller."""
-    from toolbox.sim.plotting import finish
+    from toolbox.figures import finish
 
     fig = new_figure(7.0, 4.5)
     top, bottom = fig.subplots(2, 1, sharex=True)

@@ -12,7 +12,7 @@ from toolbox.report.cache import PAGE_NAME, RESULTS_NAME
 from toolbox.report.html import cell, esc, page, raw_cell, section, status_badge, table
 
 if TYPE_CHECKING:
-    from toolbox.report.build import Entry
+    from toolbox.report.entries import Entry
 
 
 def index_page(entries: Sequence[Entry]) -> str:

@@ -10,27 +10,10 @@ import json
 import math
 from typing import Any
 
+from toolbox.formatting import json_strings
 from toolbox.report.cache import FORMAT, PAGE_NAME
 from toolbox.report.data import ReportData
 from toolbox.report.pages import robot_rows
-
-
-def finite_json(value: Any) -> Any:
-    """``value`` with non-finite floats replaced by strings, numpy scalars made plain."""
-    if isinstance(value, dict):
-        return {str(k): finite_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [finite_json(v) for v in value]
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):
-        try:
-            value = value.item()
-        except (TypeError, ValueError):
-            return str(value)
-    if isinstance(value, float) and not math.isfinite(value):
-        return "NaN" if math.isnan(value) else ("Infinity" if value > 0 else "-Infinity")
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return str(value)
 
 
 def _json_of(obj: Any) -> Any:
@@ -75,7 +58,7 @@ def results_dict(data: ReportData) -> dict[str, Any]:
     out["headline"] = headline(data)
     out["failures"] = {stage: f.to_json() for stage, f in data.failures.items()}
     out["seconds"] = data.seconds
-    return finite_json(out)
+    return json_strings(out)
 
 
 def worst_margin(check: Any) -> str:
@@ -107,7 +90,7 @@ def final_error(data: ReportData) -> str:
     if "x_ref" in r:
         return f"{r.summary()['final_distance_to_ref_m']:.3g} m to the target"
     try:
-        from toolbox.analysis.check import speed_channels
+        from toolbox.analysis.step_metrics import speed_channels
     except ImportError:
         return ""
     parts = []

@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from toolbox.analysis.check import MARGIN_UNITS, pole_damping
+from toolbox.analysis.loop_analysis import MARGIN_UNITS
+from toolbox.analysis.stability import pole_damping
 from toolbox.design.uncertainty_section import STABILITY_LOOP, requirement_names
 from toolbox.robust.batched_loops import (
     LoopStack,
@@ -27,6 +29,9 @@ from toolbox.robust.batched_loops import (
 from toolbox.robust.batched_margins import mimo_disk_margins, siso_margins
 from toolbox.robust.sampling import true_columns
 from toolbox.robust.scenario import BatchScenario, MpcScenario, scenario_spec
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
 
 POLE_KEYS = {"damping_min": "1", "natural_frequency_min_rad_s": "rad/s"}
 SCENARIO_UNITS = {"max_overshoot_pct": "%", "settling_time_s": "s",
@@ -45,7 +50,7 @@ class Requirement:
     unit: str
 
 
-def requirements_of(design) -> tuple[Requirement, ...]:
+def requirements_of(design: Design) -> tuple[Requirement, ...]:
     """The requirements a sweep evaluates, in ``requirement_names`` order."""
     out = []
     req = design.requirements
@@ -92,7 +97,7 @@ class Evaluator:
             odometry = scen.odometry_error_m is not None
             spec = scenario_spec(design, odometry)
             if scen.limit_excess_max_pct is not None:  # the limits its controller is bound by
-                from toolbox.analysis.limit_excess import declared_limits
+                from toolbox.design.bindings import declared_limits
 
                 spec = dataclasses.replace(spec, limits=declared_limits(design))
             if uses_mpc(design):

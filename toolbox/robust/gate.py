@@ -1,38 +1,20 @@
-"""``[requirements.robust]`` as requirements of ``toolbox check``, and the report's content.
+"""``[requirements.robust]`` as requirements of ``toolbox check``.
 
-``robust_results(design)`` sweeps the design with its own seed and sample count (so the
-verdict is reproducible: the same numbers on every machine and executor) and returns one
+``robust_results(sweep)`` turns the design's own sweep (file seed and sample count, so the
+verdict is reproducible: the same numbers on every machine and executor) into one
 ``RequirementResult`` per minimum yield: ``robust.<requirement>.yield`` and the overall
-``robust.yield``, value = the yield, limit = min_yield.
+``robust.yield``, value = the yield, limit = min_yield. The sweep is made by the caller
+(``workflows.check``) and kept on the check, so the report shows the same samples.
 """
 
 from __future__ import annotations
 
-from toolbox.analysis.check import RequirementResult
-from toolbox.robust.sweep import SweepResult, sweep_design, with_search
-
-_MEMO: dict[tuple, SweepResult] = {}
+from toolbox.analysis.verdicts import RequirementResult
+from toolbox.robust.sweep import SweepResult
 
 
-def design_sweep(design, search_iterations: int = 0) -> SweepResult:
-    """The design's own sweep (file seed and samples), memoised on its text in this process:
-    ``check`` and ``report`` of one design share its samples; a search asked for later runs
-    from them (``with_search``) without evaluating the samples again."""
-    key = (str(design.path), design.source, search_iterations)
-    if key not in _MEMO:
-        if len(_MEMO) > 16:
-            _MEMO.pop(next(iter(_MEMO)))
-        plain = _MEMO.get((str(design.path), design.source, 0))
-        if plain is not None and search_iterations > 0:
-            _MEMO[key] = with_search(design, plain, search_iterations)
-        else:
-            _MEMO[key] = sweep_design(design, search_iterations=search_iterations)
-    return _MEMO[key]
-
-
-def robust_results(design) -> list[RequirementResult]:
+def robust_results(sw: SweepResult) -> list[RequirementResult]:
     """One requirement result per minimum yield of ``[requirements.robust]``."""
-    sw = design_sweep(design)
     out = []
     for r in sw.requirements:
         if r.min_yield is None:

@@ -16,7 +16,7 @@ def histogram_figure(sw, fig: Figure | None = None) -> Figure:
     """Histograms of every requirement's metric over the samples with a value (the title
     counts those diverged, unstable or infinite); the limit as a red line, the worst value
     found by the search as a dashed one; failing samples in red."""
-    from toolbox.sim.plotting import new_figure
+    from toolbox.figures import new_figure
 
     reqs = sw.requirements
     cols = min(3, len(reqs))
@@ -55,7 +55,7 @@ def histogram_figure(sw, fig: Figure | None = None) -> Figure:
 def sensitivity_figure(sw, fig: Figure | None = None) -> Figure:
     """Sensitivity of each requirement's metric to each parameter: a heat map of the rank
     correlation rho, each cell labelled with rho and the first-order index S1."""
-    from toolbox.sim.plotting import new_figure
+    from toolbox.figures import new_figure
 
     keys = list(sw.keys)
     names = [r.name for r in sw.requirements]

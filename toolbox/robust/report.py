@@ -4,7 +4,11 @@ the worst sample's parameters per requirement, the sensitivity ranking, and the 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+    from toolbox.robust.sweep import SweepResult
 
 SEARCH_ITERATIONS = 6  # rounds of the worst-case search on a report page
 
@@ -20,14 +24,23 @@ class RobustnessContent:
     figures: dict[str, Any] = field(default_factory=dict)
 
 
-def robustness_content(design) -> RobustnessContent:
-    """Sweep the design (its seed and sample count, with the worst-case search) and lay out
-    what a reader needs: which requirements hold for how many robots, which robot fails
-    first, and which parameter drives each metric."""
-    from toolbox.robust.gate import design_sweep
+def report_sweep(design: Design, plain: SweepResult | None = None) -> SweepResult:
+    """The sweep a report shows: the design's own (its seed and sample count) with the
+    worst-case search of ``SEARCH_ITERATIONS`` rounds; ``plain``: that sweep without the
+    search, when the caller has it (the check's), whose samples are then not evaluated
+    again."""
+    from toolbox.robust.sweep import sweep_design, with_search
+
+    if plain is not None:
+        return with_search(design, plain, SEARCH_ITERATIONS)
+    return sweep_design(design, search_iterations=SEARCH_ITERATIONS)
+
+
+def robustness_content(sw: SweepResult) -> RobustnessContent:
+    """Lay out what a reader needs of a sweep (``report_sweep``): which requirements hold for
+    how many robots, which robot fails first, and which parameter drives each metric."""
     from toolbox.robust.tables import FOOTNOTE_STAR, FOOTNOTE_WORDS, left_out
 
-    sw = design_sweep(design, SEARCH_ITERATIONS)
     yields = []
     words = False
     for r in sw.requirements:

@@ -13,20 +13,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
+from toolbox.analysis.step_metrics import speed_channels, step_metrics_batch
+from toolbox.analysis.verdicts import POSITION_REFERENCES, SPEED_REFERENCES, final_target
 from toolbox.sim.closedloop import ClosedLoop
-from toolbox.sim.references import (
-    BodySpeedReference,
-    CarSpeedReference,
-    LineReference,
-    PathReference,
-    PointReference,
-    WheelSpeedReference,
-)
 from toolbox.sim.simulator import steps_for
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
 
 STEPS_PER_CALL = 200  # as the simulator's chunk: mapaccum builds slowly beyond a few hundred
 
@@ -43,20 +41,11 @@ class ScenarioSpec:
     limits: tuple = ()  # DeclaredLimits judged for limit_excess_max_pct (limit_excess.py)
 
 
-def scenario_spec(design, odometry: bool) -> ScenarioSpec:
+def scenario_spec(design: Design, odometry: bool) -> ScenarioSpec:
     ref = design.reference
-    channels: tuple[tuple[str, str], ...] = ()
-    if isinstance(ref, WheelSpeedReference):
-        channels = (("v_left_true", "v_left_ref"), ("v_right_true", "v_right_ref"))
-    elif isinstance(ref, BodySpeedReference):
-        channels = (("v", "v_ref"), ("omega", "omega_ref"))
-    elif isinstance(ref, CarSpeedReference):
-        channels = (("v", "v_ref"),)
-    target = None
-    if isinstance(ref, (PointReference, LineReference)):
-        target = ref.target
-    elif isinstance(ref, PathReference):
-        target = ref.points[-1]
+    speed = isinstance(ref, SPEED_REFERENCES)
+    channels = tuple(speed_channels(design)) if speed else ()
+    target = final_target(ref) if isinstance(ref, POSITION_REFERENCES) else None
     band = design.requirements.scenario.settling_band_pct
     return ScenarioSpec(channels, target, odometry, band)
 
@@ -202,36 +191,6 @@ class BatchScenario:
             out["limit_excess_max_pct"] = excess_pct(self.spec.limits, by_name,
                                                      self.loop.dt)[0]
         return out
-
-
-def step_metrics_batch(series: np.ndarray, signals: tuple[str, ...],
-                       channels: tuple[tuple[str, str], ...], dt: float, band_pct: float
-                       ) -> dict[str, np.ndarray]:
-    """``analysis.check.step_metrics`` for many robots: series[signal, robot, step] holds
-    rows 1..N of the run; row 0 (the robot at rest, references NaN) is put back here."""
-    n_rob, n_steps = series.shape[1], series.shape[2]
-    t = np.arange(n_steps + 1) * dt
-    overshoot = np.zeros(n_rob)
-    settling = np.zeros(n_rob)
-    sse = np.zeros(n_rob)
-    for sig, ref in channels:
-        y = np.concatenate([np.zeros((n_rob, 1)), series[signals.index(sig)]], axis=1)
-        target = series[signals.index(ref)][:, -1]
-        sse = np.maximum(sse, np.abs(y[:, -1] - target))
-        nonzero = target != 0
-        sign = np.where(target < 0, -1.0, 1.0)
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # diverged robots
-            peak = np.nanmax(sign[:, None] * y, axis=1)
-            over = 100 * np.maximum(0.0, (peak - np.abs(target)) / np.abs(target))
-        overshoot = np.where(nonzero, np.maximum(overshoot, over), overshoot)
-        outside = np.abs(y - target[:, None]) > band_pct / 100 * np.abs(target)[:, None]
-        any_out = outside.any(axis=1)
-        last = n_steps - np.argmax(outside[:, ::-1], axis=1)  # index of the last outside row
-        this = np.where(~any_out, 0.0,
-                        np.where(last == n_steps, math.inf, t[np.minimum(last + 1, n_steps)]))
-        settling = np.where(nonzero, np.maximum(settling, this), settling)
-    return {"max_overshoot_pct": overshoot, "settling_time_s": settling,
-            "steady_state_error": sse}
 
 
 class MpcScenario:

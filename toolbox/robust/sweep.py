@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,10 +25,12 @@ from toolbox.errors import ToolboxError
 from toolbox.robust.evaluate import CHUNK, Requirement
 from toolbox.robust.executors import ChunkTask, Executor, make_executor, run_chunk
 from toolbox.robust.sensitivity import first_order_indices, rank_correlations, ranking
-from toolbox.robust.worstcase import WorstFound, badness, search
+from toolbox.robust.worstcase import SEARCH_STARTS, WorstFound, badness, search
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
 
 QUANTILES = (("q01", 0.01), ("q05", 0.05), ("q50", 0.50), ("q95", 0.95), ("q99", 0.99))
-SEARCH_STARTS = 3
 
 Progress = Callable[[int, int], None]
 
@@ -152,7 +155,7 @@ class SweepResult:
         return sweep_figures(self)
 
 
-def sweep_design(design, samples: int | None = None, seed: int | None = None, *,
+def sweep_design(design: Design, samples: int | None = None, seed: int | None = None, *,
                  workers: int | None = None, scheduler: str | None = None,
                  executor: Executor | None = None, progress: Progress | None = None,
                  search_iterations: int = 10) -> SweepResult:
@@ -227,7 +230,7 @@ def sweep_design(design, samples: int | None = None, seed: int | None = None, *,
         design.robust is not None, ex.name, parent.engine, time.perf_counter() - t0)
 
 
-def with_search(design, sw: SweepResult, iterations: int = 10) -> SweepResult:
+def with_search(design: Design, sw: SweepResult, iterations: int = 10) -> SweepResult:
     """``sw`` (a sweep of ``design``) with the worst-case search run from its worst samples:
     the samples are not evaluated again."""
     from toolbox.robust.evaluate import evaluator_for

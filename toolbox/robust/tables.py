@@ -6,21 +6,8 @@ import math
 
 import numpy as np
 
-from toolbox.analysis.check import format_pair
-from toolbox.robust.sweep import SEARCH_STARTS
-
-
-def _fmt(x: float, digits: int = 4) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "n/a"
-    if math.isinf(x):
-        return "inf" if x > 0 else "-inf"
-    return f"{x:.{digits}g}"
-
-
-def _json_number(x: float) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None
-
+from toolbox.formatting import finite_or_none, format_pair, number_text
+from toolbox.robust.worstcase import SEARCH_STARTS
 
 FOOTNOTE_STAR = ("* worst found: the worst value a local (compass) search reached from the "
                  f"{SEARCH_STARTS} worst samples, inside the uncertainty box (uniform: "
@@ -35,7 +22,7 @@ FOOTNOTE_WORDS = ("diverged: the sample's run stopped (a state beyond the diverg
 def worst_text(value: float, valid: bool, word: str) -> str:
     """A worst value as the table prints it: ``diverged`` / ``unstable`` (``word``) for an
     invalid sample, never the ``inf`` that stands in for it."""
-    return _fmt(value) if valid else word
+    return number_text(value) if valid else word
 
 
 def worst_reason(value: float, valid: bool, word: str) -> str | None:
@@ -89,7 +76,8 @@ def sweep_table(sw) -> str:
         n_out = r.invalid_count + r.infinite_count
         lines.append(f"  {r.name:{width}s} {rel}{limit:>10s} {r.fraction:7.4f} "
                      f"{r.standard_error:6.4f} {worst:>10s} {'#' + str(r.worst_index):>7s} "
-                     f"{_fmt(q['q05']):>9s} {_fmt(q['q50']):>9s} {_fmt(q['q95']):>9s} "
+                     f"{number_text(q['q05']):>9s} {number_text(q['q50']):>9s} "
+                     f"{number_text(q['q95']):>9s} "
                      f"{n_out:>10d} {found:>12s}")
         top = ", ".join(f"{k} S1 {s1:.2f} rho {rho:+.2f}" for k, s1, rho in r.sensitivity[:3])
         total = sum(s1 for _, s1, _ in r.sensitivity)
@@ -126,24 +114,24 @@ def sweep_json(sw) -> dict:
         item = {
             "name": r.name, "limit": r.requirement.limit, "sense": r.requirement.sense,
             "unit": r.requirement.unit, "yield": r.fraction, "passed_samples": r.passed,
-            "worst": _json_number(r.worst) if r.worst_valid else None,
+            "worst": finite_or_none(r.worst) if r.worst_valid else None,
             "worst_reason": worst_reason(r.worst, r.worst_valid, r.invalid_word),
             "worst_infinite": bool(r.worst_valid and math.isinf(r.worst)),
             "worst_valid": r.worst_valid, "worst_sample_index": r.worst_index,
             "worst_sample": {k: v for k, v in r.worst_params},
-            "quantiles": {k: _json_number(v) for k, v in r.quantiles},
+            "quantiles": {k: finite_or_none(v) for k, v in r.quantiles},
             "quantiles_over": r.finite_count,
             "quantiles_reason": None if r.finite_count else "no finite values",
             "non_finite": {"count": r.invalid_count + r.infinite_count,
                            r.invalid_word: r.invalid_count, "infinite": r.infinite_count},
-            "sensitivity": [{"parameter": k, "first_order_index": _json_number(s1),
-                             "rank_correlation": _json_number(rho)}
+            "sensitivity": [{"parameter": k, "first_order_index": finite_or_none(s1),
+                             "rank_correlation": finite_or_none(rho)}
                             for k, s1, rho in r.sensitivity],
             "min_yield": r.min_yield, "yield_ok": r.yield_ok,
         }
         if r.worst_found is not None:
             wf = r.worst_found
-            item["worst_found"] = _json_number(wf.value) if wf.valid else None
+            item["worst_found"] = finite_or_none(wf.value) if wf.valid else None
             item["worst_found_reason"] = worst_reason(wf.value, wf.valid, r.invalid_word)
             item["worst_found_valid"] = wf.valid
             item["worst_found_sample"] = dict(zip(sw.keys, (float(x) for x in

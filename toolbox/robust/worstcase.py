@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+SEARCH_STARTS = 3  # the worst samples a search starts from
+
 
 @dataclass(frozen=True)
 class WorstFound:

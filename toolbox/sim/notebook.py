@@ -37,7 +37,7 @@ def text(value: object, digits: int = 4) -> str:
 
 def figure_html(fig: Figure, dpi: int = NOTEBOOK_DPI) -> str:
     """``fig`` as an inline PNG ``<img>``; the figure is released afterwards."""
-    from toolbox.sim.plotting import png_bytes
+    from toolbox.figures import png_bytes
 
     data = png_bytes(fig, dpi)
     fig.clear()

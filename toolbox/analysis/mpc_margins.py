@@ -22,16 +22,21 @@ latency the loop cannot absorb."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
 from scipy.linalg import orth
 
+from toolbox.analysis.loop_analysis import LoopAnalysis
 from toolbox.analysis.loops import StateSpaceData
 from toolbox.analysis.margins import margins, mimo_disk_margin
 from toolbox.mpc.condense import CondensedQp
 from toolbox.mpc.ocp import Ocp
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+    from toolbox.sim.results import SimulationResult
 
 EPSILON = 1e-6
 
@@ -79,7 +84,7 @@ def minimal(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
     return t.T @ a @ t, t.T @ b, c @ t
 
 
-def mpc_loop(design: Any, heading: float = 0.0) -> StateSpaceData:
+def mpc_loop(design: Design, heading: float = 0.0) -> StateSpaceData:
     """The MPC's loop at the plant input, linearised around the target (module docstring)."""
     settings = design.mpc
     ocp = Ocp(design.robot.nominal, settings)
@@ -100,14 +105,14 @@ def mpc_loop(design: Any, heading: float = 0.0) -> StateSpaceData:
     return StateSpaceData(a_l, b_l, c_l, np.zeros((nu, nu)), settings.period)
 
 
-def _target(design: Any) -> tuple[float, float]:
+def _target(design: Design) -> tuple[float, float]:
     ref = design.reference
     if hasattr(ref, "points"):
         return ref.points[-1]
     return ref.target
 
 
-def channel_names(design: Any) -> tuple[str, str]:
+def channel_names(design: Design) -> tuple[str, str]:
     return ("tau", "steering") if design.kind == "ackermann" else ("tau_left", "tau_right")
 
 
@@ -126,17 +131,13 @@ def loop_margins(loop: StateSpaceData, names: tuple[str, str]) -> dict[str, Any]
     return out
 
 
-def pid_margins(design: Any) -> dict[str, Any]:
+def pid_margins(analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
     """The implemented margins of the design's PID loops (``toolbox check``'s analysis)."""
-    from toolbox.analysis.check import analyse_loops
-
-    out = {}
-    for name, la in analyse_loops(design).items():
-        out[name] = la.implemented.as_dict()
-    return out
+    return {name: la.implemented.as_dict() for name, la in analyses.items()}
 
 
-def latency_budget(result: Any, period: float, delay_margin_s: float) -> dict[str, Any]:
+def latency_budget(result: SimulationResult, period: float, delay_margin_s: float
+                   ) -> dict[str, Any]:
     """Solve times of the run (ms) against the period and the loop's delay margin."""
     log = result.meta.get("controller_log") or []
     solve = 1e3 * np.array([e["solve_time_s"] for e in log]) if log else np.array([np.nan])
@@ -156,15 +157,17 @@ def latency_budget(result: Any, period: float, delay_margin_s: float) -> dict[st
             "within_budget": bool(worst <= budget), "verdict": verdict}
 
 
-def local_analysis(design: Any, mpc_result: Any) -> dict[str, Any]:
-    """{"margins": {"mpc": ..., "pid": ...}, "latency": ...} for ``toolbox compare``."""
+def local_analysis(design: Design, mpc_result: SimulationResult,
+                   pid_analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
+    """{"margins": {"mpc": ..., "pid": ...}, "latency": ...} for ``toolbox compare``;
+    ``pid_analyses``: the design's PID loops as ``analyse_loops`` gives them."""
     heading = float(mpc_result["theta"][-1])
     loop = mpc_loop(design, heading)
     mpc = loop_margins(loop, channel_names(design))
     delays = [m["delay_margin_s"] for m in mpc.values()
               if isinstance(m, dict) and m.get("delay_margin_s") is not None]
     dm = min(delays) if delays else math.inf
-    return {"margins": {"mpc": mpc, "pid": pid_margins(design)},
+    return {"margins": {"mpc": mpc, "pid": pid_margins(pid_analyses)},
             "latency": latency_budget(mpc_result, design.mpc.period, dm),
             "operating_point": {"x": _target(design)[0], "y": _target(design)[1],
                                 "heading_rad": heading}}

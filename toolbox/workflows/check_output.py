@@ -7,8 +7,10 @@ import math
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from toolbox.analysis.check import DesignCheck, common_summary, format_pair
+from toolbox.analysis.loop_analysis import common_summary, margin_summary
 from toolbox.errors import ToolboxError
+from toolbox.formatting import format_pair
+from toolbox.workflows.check import DesignCheck
 
 
 def collect_design_files(paths: list[str]) -> list[Path]:
@@ -64,22 +66,6 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
     n_all = sum(len(c.requirements) for c in results)
     lines.append(f"{len(results)} design(s), {n_all} requirement(s), {n_fail} failed")
     return "\n".join(lines)
-
-
-def margin_summary(m) -> str:
-    """One line of margins: GM, PM, delay, modulus, disk (infinite as inf)."""
-    if not m.stable:
-        # six digits: a pole at -1.00009 must not read "-1+0j", on the boundary
-        return "UNSTABLE, poles " + ", ".join(f"{p:.6g}" for p in m.unstable_poles)
-    gm = "inf" if math.isinf(m.gain_margin) else \
-        f"{m.gain_margin_db:.3g} dB @ {m.phase_crossover_rad_s:.4g} rad/s"
-    pm = "none" if math.isinf(m.phase_margin_deg) else \
-        f"{m.phase_margin_deg:.3g} deg @ {m.gain_crossover_rad_s:.4g} rad/s"
-    dm = f"{m.delay_margin_s:.3g} s"
-    if m.discrete and math.isfinite(m.delay_margin_s):
-        dm += f" ({m.delay_margin_samples:.3g} samples)"
-    return f"GM {gm}, PM {pm}, delay {dm}, modulus {m.modulus_margin:.3g}, " \
-           f"disk {m.disk_margin:.3g}"
 
 
 def junit_xml(results: list[DesignCheck]) -> str:

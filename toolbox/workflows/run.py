@@ -1,14 +1,18 @@
-"""Running designs: the functions behind ``toolbox simulate`` (and the check of one design)."""
+"""Running a design: the functions behind ``toolbox simulate``, and the run that ``check`` and
+the report judge."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from toolbox.design import Design, load_design
-from toolbox.errors import AnalysisError, ToolboxError
+from toolbox.errors import ToolboxError
 from toolbox.sim.results import SimulationResult
 from toolbox.sim.simulator import simulate
+
+if TYPE_CHECKING:
+    from toolbox.analysis.loops import Loop
 
 CSV_COLUMNS = {
     "diffdrive": ("t", "x", "y", "theta", "v", "omega", "x_odo", "y_odo", "theta_odo",
@@ -19,10 +23,13 @@ PLOT_SUFFIXES = (".png", ".svg")
 
 
 def run_design(design: Design, *, integrator: str | None = None,
-               encoder: str | None = None) -> SimulationResult:
+               encoder: str | None = None, loops: dict[str, Loop] | None = None
+               ) -> SimulationResult:
     """Simulate ``design`` with the controller it selects (``design.controller``: the PID
     speed loop, polar + PID, or the MPC), optionally with another integrator or encoder.
-    ``result.meta["controller"]`` says which ran."""
+    ``result.meta["controller"]`` says which ran. ``loops``: the design's ``design_loops``
+    when the caller has them (used only where the run changes neither integrator nor
+    encoder)."""
     changes: dict = {}
     if integrator is not None:
         changes["integrator"] = integrator
@@ -35,7 +42,8 @@ def run_design(design: Design, *, integrator: str | None = None,
             "integrator": loop.integrator, "encoder": loop.encoder_mode if
             design.kind == "diffdrive" else "none (true pose and speed)", "mode": design.mode,
             "controller": design.controller, "controller_label": design.controller_label,
-            "unstable_loops": unstable_loops(design, integrator=integrator, encoder=encoder)}
+            "unstable_loops": unstable_loops(design, integrator=integrator, encoder=encoder,
+                                             loops=loops)}
     if design.controller == "mpc":
         from toolbox.mpc import simulate_mpc
 
@@ -44,7 +52,8 @@ def run_design(design: Design, *, integrator: str | None = None,
 
 
 def unstable_loops(design: Design, *, integrator: str | None = None,
-                   encoder: str | None = None) -> tuple[tuple[str, tuple[complex, ...]], ...]:
+                   encoder: str | None = None, loops: dict[str, Loop] | None = None
+                   ) -> tuple[tuple[str, tuple[complex, ...]], ...]:
     """(loop, its closed-loop poles on or beyond the stability boundary) of the PID loop the
     simulator runs, when it is unstable as implemented: ``speed`` (Ackermann) or ``wheels``
     (the 2x2 wheel loop; its single-loop views share its closed loop). Empty when stable, and
@@ -62,11 +71,13 @@ def unstable_loops(design: Design, *, integrator: str | None = None,
     if integrator is not None:  # the loop as this run runs it
         design = dataclasses.replace(design, simulation=dataclasses.replace(
             design.simulation, integrator=integrator))
+        loops = None
     if encoder is not None:
         design = dataclasses.replace(design, encoder=encoder)
+        loops = None
     name = "speed" if design.kind == "ackermann" else "wheels"
     try:
-        ss = design_loops(design)[name].implemented_ss
+        ss = (design_loops(design) if loops is None else loops)[name].implemented_ss
         bad = unstable_of(ss.closed_loop_a(), ss.is_discrete)
     except (ArithmeticError, np.linalg.LinAlgError):  # a degenerate loop: check reports it
         return ()
@@ -94,7 +105,7 @@ def write_outputs(design: Design, result: SimulationResult, csv_path: Any = None
         columns = first + tuple(n for n in result.names if n not in first)
         atomic_write_text(csv_path, result.to_csv(columns=columns))
     if plot_path is not None:
-        from toolbox.sim.plotting import save_figure
+        from toolbox.figures import save_figure
 
         save_figure(result.plot().figure, plot_path)
 
@@ -111,55 +122,3 @@ def simulate_design(path: str | Path, *, integrator: str | None = None,
     result = run_design(design, integrator=integrator, encoder=encoder)
     write_outputs(design, result, csv_path, plot_path)
     return result
-
-
-def check_run(design: Design, result: SimulationResult | None = None):
-    """``analysis.check.check_design`` with numerical failures of a valid but degenerate design
-    (a singular or non-finite loop) as ``AnalysisError`` naming the file, not a traceback."""
-    import numpy as np
-
-    from toolbox.analysis.check import check_design
-
-    try:
-        return check_design(design, result)
-    except ToolboxError:
-        raise
-    except (ArithmeticError, np.linalg.LinAlgError) as exc:
-        raise AnalysisError(f"{design.path}: the loop analysis failed numerically "
-                            f"({type(exc).__name__}: {exc}); the loops of this design are "
-                            "numerically degenerate") from exc
-
-
-def check_cost(design: Design) -> float:
-    """A rough cost of ``check_run(design)`` [s of CPU on this project's machines], only to
-    start the longest designs first: a sweep of [requirements.robust] (its samples' runs and
-    margins), an MPC's build, the 2x2 wheel loop's analysis, a scenario's simulation."""
-    sim = design.simulation
-    steps = sim.duration / sim.dt * max(1, sim.substeps)
-    diffdrive = design.kind == "diffdrive"
-    cost = 0.2 if diffdrive else 0.04  # margins and self-checks
-    req = design.requirements
-    if req is not None and req.scenario is not None:
-        cost += steps * (1e-5 if design.controller == "mpc" else 1e-6)
-        cost += 0.15 if design.controller == "mpc" else 0.0  # the MPC's build, C cached
-    if getattr(design, "robust", None) is not None and design.uncertainty is not None:
-        # per robot: its batched run, and its batched margins (the 2x2 loop's cost more)
-        cost += design.uncertainty.samples * (steps * 1.2e-7 + (1.5e-3 if diffdrive else 8e-4))
-    return cost
-
-
-def check_runs(designs: list[Design], jobs: int | None = None) -> list:
-    """``[check_run(d) for d in designs]``, on ``jobs`` worker processes (default: the cores
-    available): the same results in the same order, the first error (in design order) raised,
-    warnings passed on as a serial run gives them (``toolbox.parallel``)."""
-    from toolbox.analysis.check import analysis_key
-    from toolbox.parallel import available_cores, ordered_map
-
-    jobs = available_cores() if jobs is None else jobs
-    if jobs > 1 and any(getattr(d, "robust", None) is not None for d in designs):
-        # once here, not once per worker (the samples' inverse CDFs need scipy.special)
-        import scipy.special  # noqa: F401
-
-        import toolbox.robust.gate  # noqa: F401
-    # designs whose loops are alike in one worker: it analyses them once (check.py's cache)
-    return ordered_map(check_run, designs, jobs, cost=check_cost, group=analysis_key)
