@@ -11,8 +11,9 @@ and the odometry, which the controllers read; torque <= 2 N m per wheel). Every 
 runs in the same simulator on the same plant, reads the same measurements and minimises the
 same cost under the same limits:
 - toolbox: ``toolbox.mpc`` with the design's defaults (``qp_solver = "auto"``, ``jit =
-  "auto"``: with a C compiler, the condensed QP and DAQP at N <= 30 and HPIPM beyond, QP data
-  and line search compiled once per machine; the globalised RTI with its convergence test);
+  "auto"`` as it resolves for a controller running on the robot: with a C compiler, the
+  condensed QP and DAQP at N <= 30 and HPIPM beyond, QP data and line search compiled once per
+  machine; the globalised RTI with its convergence test);
   ``--variants`` adds HPIPM interpreted, HPIPM compiled and DAQP compiled;
 - do-mpc 5.1.2 timed as its documentation has it: ``make_step`` of an MPC set up once (its
   defaults: orthogonal collocation, IPOPT; output suppressed, no full-solution storage), the
@@ -112,8 +113,9 @@ def run_toolbox(task: str, duration: float | None, jit: bool | None = None,
 
     design = task_design(task, duration)
     mpc = design.mpc
-    if jit is not None:
-        mpc = dataclasses.replace(mpc, jit=jit)
+    # the default as it resolves for a controller that runs on the robot (samples = inf):
+    # jit = "auto" compiles there; a 10 s simulated run alone would not pay for the compile
+    mpc = dataclasses.replace(mpc, jit=mpc.resolved_jit() if jit is None else jit)
     if qp_solver is not None:
         mpc = dataclasses.replace(mpc, qp_solver=qp_solver)
     design = dataclasses.replace(design, mpc=mpc)

@@ -134,3 +134,30 @@ def test_one_compiled_file_serves_designs_that_differ_only_in_numbers(tmp_path, 
     first = RtiSolver(Ocp(design.robot.nominal, base), "daqp").solve(
         Ocp(design.robot.nominal, base).initial_guess(x0), x0, ref)
     assert np.max(np.abs(first.w - plain.w)) > 1e-3  # the numbers do act
+
+
+def test_jit_auto_compiles_only_where_it_pays(tmp_path, monkeypatch):
+    """``jit = "auto"`` compiles for runs of at least ``JIT_AUTO_MIN_SAMPLES`` samples (and
+    for a controller on the robot, ``samples`` inf); the comparison of a shipped design runs a
+    few hundred samples and writes nothing to an empty cache, and its numbers are those of the
+    interpreted MPC (the oracle: the run with WMR_TOOLBOX_COMPILE=0, equal bit for bit)."""
+    from toolbox import compiled
+    from toolbox.mpc import simulate_mpc
+    from toolbox.mpc.run import run_samples
+    from toolbox.mpc.settings import JIT_AUTO_MIN_SAMPLES
+
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
+    if compiled.compiler() is None:
+        pytest.skip("no C compiler")
+    design = load_design(COMPARE / "ackermann_polar.toml")
+    mpc = design.mpc
+    assert mpc.jit is None and run_samples(design) < JIT_AUTO_MIN_SAMPLES
+    assert not mpc.resolved_jit(run_samples(design))
+    assert mpc.resolved_jit(JIT_AUTO_MIN_SAMPLES) and mpc.resolved_jit()
+    assert dataclasses.replace(mpc, jit=True).resolved_jit(1)
+    assert not dataclasses.replace(mpc, jit=False).resolved_jit()
+    run = simulate_mpc(design)
+    assert not list(tmp_path.glob("*.so"))
+    monkeypatch.setenv("WMR_TOOLBOX_COMPILE", "0")
+    plain = simulate_mpc(design)
+    np.testing.assert_array_equal(run.data, plain.data)

@@ -336,7 +336,7 @@ def test_command_line(tmp_path, capsys):
     designs = copy_designs(tmp_path / "d", FAST[1:])  # the quickest: one loop
     assert main(["report", str(designs[0]), "--out", str(tmp_path / "out"), "--jobs", "1"]) == 0
     captured = capsys.readouterr()
-    assert re.search(rf"^\[1/1\] {FAST[1]}: (pass|fail|unchecked) \(\d+\.\d s\)$",
+    assert re.search(rf"^\[1/1\] {FAST[1]}: (pass|fail|unchecked) \(\d+\.\d s(: .*)?\)$",
                      captured.err, re.M), captured.err
     assert captured.out.strip().startswith(str(tmp_path / "out" / "index.html"))
     assert main(["report", str(designs[0]), "--out", str(tmp_path / "out")]) == 0
@@ -381,6 +381,34 @@ def test_figure_cache(tmp_path):
     stale.mkdir()
     cache.prune()
     assert [p.name for p in cache.root.iterdir()] == [cache.folder.name]
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "notes"])
+def test_a_damaged_cached_figure_is_drawn_again_not_embedded(tmp_path, damage):
+    """The oracle: the PNG the figure's own drawing gives; a cached file cut short, with one
+    byte flipped, or whose notes are garbage is never returned, and is replaced."""
+    from toolbox.report.cache import FigureCache
+
+    made = []
+
+    def make():
+        made.append(1)
+        return b"\x89PNG real picture", []
+
+    cache = FigureCache(tmp_path)
+    cache.png("fig", make)
+    (png,) = cache.folder.glob("*.png")
+    if damage == "truncate":
+        png.write_bytes(png.read_bytes()[:5])
+    elif damage == "flip":
+        data = bytearray(png.read_bytes())
+        data[7] ^= 0x01
+        png.write_bytes(bytes(data))
+    else:
+        png.with_suffix(".json").write_text("[")
+    assert FigureCache(tmp_path).png("fig", make) == (b"\x89PNG real picture", [])
+    assert len(made) == 2
+    assert png.read_bytes() == b"\x89PNG real picture"
 
 
 def test_folders_follow_the_path_and_stay(tmp_path, cheap):

@@ -167,11 +167,15 @@ def test_design_and_comparison_render_in_a_notebook(seed_designs):
 
 
 def test_compiled_and_interpreted_runs_are_bit_identical(seed_designs, monkeypatch, tmp_path):
-    """Same IEEE operations in the same order (no FMA contraction): equality, not closeness."""
+    """Same IEEE operations in the same order (no FMA contraction): equality, not closeness.
+    The runs are short: ``expected_steps`` asks for the compile a long run would make."""
+    from toolbox.sim.simulator import COMPILE_MIN_STEPS
+
     monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
     for name in ("diffdrive_trajectory", "ackermann_polar"):
         design = seed_designs[name]
-        fast = simulate(design.closed_loop(), design.simulation.duration)
+        fast = simulate(design.closed_loop(), design.simulation.duration,
+                        expected_steps=COMPILE_MIN_STEPS)
         slow = simulate(design.closed_loop(), design.simulation.duration, compiled=False)
         assert "compiled C" in fast.meta["engine"], fast.meta["engine"]
         assert "compiled" not in slow.meta["engine"]
@@ -186,11 +190,12 @@ def test_a_cached_chunk_is_found_by_its_step_and_runs_as_a_fresh_one(seed_design
     interpreted (the oracle; equality, as compiled and interpreted runs are bit-identical).
     Another builder source, or another step (another structure), is another file."""
     from toolbox.sim import simulator
-    from toolbox.sim.simulator import ChunkRunner, chunk_key
+    from toolbox.sim.simulator import COMPILE_MIN_STEPS, ChunkRunner, chunk_key
 
     monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
     design = seed_designs["diffdrive_trajectory"]
-    first = simulate(design.closed_loop(), design.simulation.duration)
+    first = simulate(design.closed_loop(), design.simulation.duration,
+                     expected_steps=COMPILE_MIN_STEPS)
     built: list[tuple[bool, str]] = []
     original = ChunkRunner.__init__
 
@@ -208,7 +213,7 @@ def test_a_cached_chunk_is_found_by_its_step_and_runs_as_a_fresh_one(seed_design
     np.testing.assert_array_equal(first.data, slow.data)
     other = seed_designs["ackermann_polar"]
     files = {p.name for p in tmp_path.glob("closed_loop_run*_k*.so")}
-    simulate(other.closed_loop(), other.simulation.duration)
+    simulate(other.closed_loop(), other.simulation.duration, expected_steps=COMPILE_MIN_STEPS)
     assert len({p.name for p in tmp_path.glob("closed_loop_run*_k*.so")}) > len(files)
     monkeypatch.setattr(simulator, "_builder_source", lambda: "def build_chunk(): changed")
     key_changed = chunk_key(_a_step(), 200)
@@ -307,3 +312,22 @@ def test_the_mpc_runs_no_pid_loop_so_no_instability_is_claimed():
     hot = replace(design, speed_pid=replace(design.speed_pid, kp=1e4))
     assert unstable_loops(replace(hot, controller="polar_pid"))[0][0] == "speed"
     assert unstable_loops(hot) == ()
+
+
+def test_a_short_run_compiles_nothing_and_uses_what_is_cached(seed_designs, monkeypatch,
+                                                              tmp_path):
+    """Compiling a chunk pays only for long runs (``COMPILE_MIN_STEPS``): a short run on an
+    empty cache writes no file and runs interpreted; once a long run has compiled the chunk,
+    the short run loads it. The oracle: both short runs' data equal, bit for bit."""
+    from toolbox.sim.simulator import COMPILE_MIN_STEPS
+
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", str(tmp_path))
+    design = seed_designs["diffdrive_trajectory"]
+    assert design.simulation.duration / design.simulation.dt < COMPILE_MIN_STEPS
+    cold = simulate(design.closed_loop(), design.simulation.duration)
+    assert not list(tmp_path.glob("*.so")) and "compiled" not in cold.meta["engine"]
+    simulate(design.closed_loop(), design.simulation.duration, expected_steps=COMPILE_MIN_STEPS)
+    assert list(tmp_path.glob("closed_loop_run*.so"))
+    warm = simulate(design.closed_loop(), design.simulation.duration)
+    assert "compiled C" in warm.meta["engine"]
+    np.testing.assert_array_equal(warm.data, cold.data)

@@ -204,7 +204,8 @@ def test_sweep_command_json_and_exit_codes(tmp_path, capsys):
                  "--search", "3"])
     assert code == 1  # the yield is about one half: below 0.99
     captured = capsys.readouterr()
-    assert "overall yield" in captured.out and "samples/s" in captured.err
+    assert "overall yield" in captured.out and "robots/s" in captured.err
+    assert "sampling: 300/300 robots" in captured.err and "worst-case search:" in captured.err
     doc = json.loads(out.read_text())
     req = doc["requirements"][1]
     assert req["name"] == "speed.implemented.phase_margin_deg"
@@ -261,3 +262,29 @@ def test_a_parameter_that_only_breaks_ties_does_not_rank():
     assert abs(rho[1]) < 0.1 and s1[1] < 0.05  # sampling noise of n = 600: |rho| ~ 0.04
     real = 10.0 - 3.0 * delay + 6e-3 * x  # 1e-3 of the spread 6
     assert rank_correlations(values, real)[1] > 0.2
+
+
+def test_the_worst_case_search_stays_within_its_budget(tmp_path):
+    """The search evaluates at most ``search_budget`` x the samples robots (start points
+    included), says how far it got, and with no bound runs the rounds asked for; a budget too
+    small for its start points runs no search. The oracle is the count of evaluations."""
+    import math
+
+    from toolbox.robust.worstcase import SEARCH_BUDGET
+
+    design = load_design(small_sweep_design(tmp_path))
+    bounded = sweep_design(design, workers=1, search_iterations=10)
+    acc = bounded.search
+    assert acc.budget == SEARCH_BUDGET * bounded.samples
+    assert 0 < acc.evaluations <= acc.budget
+    assert acc.stopped in ("budget", "converged", "rounds")
+    assert all(r.worst_found is None or r.worst_found.evaluations <= acc.budget
+               for r in bounded.requirements)
+    free = sweep_design(design, workers=1, search_iterations=3, search_budget=math.inf)
+    assert free.search.rounds == 3 or free.search.stopped == "converged"
+    assert free.search.evaluations > acc.evaluations
+    none = sweep_design(design, workers=1, search_iterations=10, search_budget=1e-3)
+    assert none.search.evaluations == 0 and none.search.stopped == "budget"
+    assert all(r.worst_found is None for r in none.requirements)
+    assert "worst-case search: 0 of 10 rounds" in none.table()
+    assert bounded.to_json()["search"]["evaluations"] == acc.evaluations

@@ -36,6 +36,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import sys
+    import time
     from pathlib import Path
 
     from toolbox.cli import say
@@ -46,8 +47,20 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise ToolboxError(f"--jobs must be at least 1, got {args.jobs}")
 
+    start = time.perf_counter()
+    rendered = [0, 0]  # designs rendered, designs skipped
+
     def progress(done: int, total: int, entry) -> None:
-        what = "unchanged, skipped" if entry.skipped else f"{entry.seconds:.1f} s"
+        rendered[entry.skipped] += 1
+        if entry.skipped:
+            what = "unchanged, skipped"
+        else:
+            # the stages of this design, and the time left at this run's pace so far
+            stages = ", ".join(f"{k} {v:.1f}" for k, v in entry.stages if v >= 0.05)
+            left = (time.perf_counter() - start) / rendered[0] * (total - done)
+            what = f"{entry.seconds:.1f} s" + (f": {stages}" if stages else "")
+            if done < total:
+                what += f"; about {left:.0f} s left"
         print(f"[{done}/{total}] {entry.slug}: {entry.status} ({what})", file=sys.stderr,
               flush=True)
         for message in entry.warnings:

@@ -28,24 +28,51 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "dask.distributed scheduler, e.g. tcp://host:8786")
     parser.add_argument("--search", type=int, default=10, metavar="ROUNDS",
                         help="rounds of the worst-case local search (0: none; default 10)")
+    parser.add_argument("--search-budget", type=float, default=None, metavar="F",
+                        help="the search evaluates at most F x the samples robots (default "
+                        "0.2: at most about a third of the sweep's time; inf: no bound)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 class ProgressLine:
-    """Samples done, rate and the time left, rewritten in place on stderr."""
+    """The phase, robots done of the phase's, the rate and the time left (this phase and what
+    the later ones may still evaluate, at the rate measured so far), rewritten in place on
+    stderr; a new line per phase."""
 
     def __init__(self, stream=sys.stderr) -> None:
         self.stream = stream
         self.t0 = time.perf_counter()
+        self.phase = ""
+        self.evaluated = 0  # robots of the phases before this one
+        self.done = 0
 
-    def __call__(self, done: int, total: int) -> None:
-        elapsed = time.perf_counter() - self.t0
-        rate = done / elapsed if elapsed > 0 else 0.0
-        left = (total - done) / rate if rate > 0 else float("inf")
-        end = "\n" if done >= total else ""
-        self.stream.write(f"\r  {done}/{total} samples, {rate:.0f} samples/s, "
-                          f"{left:.0f} s left   {end}")
+    def __call__(self, step) -> None:
+        now = time.perf_counter()
+        if step.phase != self.phase:
+            if self.phase:
+                self.stream.write("\n")
+            self.evaluated += self.done
+            self.phase, self.done = step.phase, 0
+        self.done = step.done
+        elapsed = now - self.t0
+        count = self.evaluated + step.done
+        rate = count / elapsed if elapsed > 0 and count else 0.0
+        remaining = max(step.total - step.done, 0) + step.later
+        left = f"{remaining / rate:.0f} s left" if rate > 0 else "time left unknown"
+        if step.phase == "sensitivity":
+            text = f"  sensitivity ({'done' if step.done else 'ranking the parameters'})"
+        else:
+            text = (f"  {step.phase}: {step.done}/{step.total} robots, {rate:.0f} robots/s, "
+                    f"{left}")
+            if step.later:
+                text += f" (with up to {step.later} robots of the worst-case search)"
+        self.stream.write(f"\r{text:<100s}")
         self.stream.flush()
+
+    def close(self) -> None:
+        if self.phase:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,25 +81,34 @@ def run(args: argparse.Namespace) -> int:
 
     from toolbox.design import load_design
     from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write_text
+    from toolbox.outputs import atomic_write_text, check_outputs
     from toolbox.robust import sweep_design
+    from toolbox.robust.worstcase import SEARCH_BUDGET
 
     plot = Path(args.plot) if args.plot else None
-    for out in (Path(args.json) if args.json else None, plot):
-        if out is not None and str(out.parent) and not out.parent.is_dir():
-            raise ToolboxError(f"{out}: the folder {out.parent} does not exist")
-    if plot is not None and plot.suffix.lower() not in (".png", ".svg"):
-        raise ToolboxError(f"{plot}: plot files must end in .png or .svg")
+    sensitivity = plot.with_name(f"{plot.stem}_sensitivity{plot.suffix}") if plot else None
+    # every output checked before any work: a sweep is long (docs: Errors and exit status)
+    check_outputs([(args.json, "--json", ()), (plot, "--plot", (".png", ".svg")),
+                   (sensitivity, "--plot (sensitivity map)", (".png", ".svg"))])
     if args.search < 0:
         raise ToolboxError(f"--search must be >= 0, got {args.search}")
+    budget = SEARCH_BUDGET if args.search_budget is None else args.search_budget
+    if not budget >= 0:
+        raise ToolboxError(f"--search-budget must be >= 0, got {args.search_budget}")
     design = load_design(args.design)
     progress = None if args.quiet else ProgressLine()
-    result = sweep_design(design, args.samples, args.seed, workers=args.workers,
-                          scheduler=args.scheduler, progress=progress,
-                          search_iterations=args.search)
+    try:
+        result = sweep_design(design, args.samples, args.seed, workers=args.workers,
+                              scheduler=args.scheduler, progress=progress,
+                              search_iterations=args.search, search_budget=budget)
+    finally:
+        if progress is not None:
+            progress.close()
     print(result.table())
-    print(f"({result.samples} samples in {result.elapsed_s:.1f} s on {result.executor}; "
-          f"closed loop: {result.engine})", file=sys.stderr)
+    search = (f"; the worst-case search {result.search_s:.1f} s of it" if result.search
+              else "")
+    print(f"({result.samples} samples in {result.elapsed_s:.1f} s on {result.executor}"
+          f"{search}; closed loop: {result.engine})", file=sys.stderr)
     if args.json:
         atomic_write_text(args.json, json.dumps(result.to_json(), indent=2, allow_nan=False)
                           + "\n")
@@ -81,6 +117,5 @@ def run(args: argparse.Namespace) -> int:
 
         figures = result.figures()
         save_figure(figures["histograms"], plot)
-        save_figure(figures["sensitivity"], plot.with_name(f"{plot.stem}_sensitivity"
-                                                           f"{plot.suffix}"))
+        save_figure(figures["sensitivity"], sensitivity)
     return 0 if result.passed else 1

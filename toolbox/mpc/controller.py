@@ -61,19 +61,22 @@ class MpcController:
     """Nonlinear MPC for ``loop`` (a ``ClosedLoop`` with external commands).
 
     ``solver`` defaults to the one the settings ask for; tests may pass another object with
-    the same ``solve(w, x0, ref) -> SolveOutcome``.
+    the same ``solve(w, x0, ref) -> SolveOutcome``. ``samples``: how many samples the
+    controller will run (``jit = "auto"`` compiles only where that pays; inf: on the robot).
     """
 
     def __init__(self, loop: ClosedLoop, settings: MpcSettings, fallback: PolarFallback,
-                 solver: RtiSolver | NlpSolver | Any = None) -> None:
+                 solver: RtiSolver | NlpSolver | Any = None, samples: float = math.inf
+                 ) -> None:
         self.loop = loop
         self.settings = settings
         self.ocp = Ocp(loop.robot.nominal, tightened(settings, loop))
-        self.solver = make_solver(self.ocp) if solver is None else solver
+        self.solver = make_solver(self.ocp, samples) if solver is None else solver
         self.fallback = fallback
         self.period_steps = settings.period_steps(loop.dt)
         self.horizon = HorizonReference(loop.reference, loop.start, loop.dt, settings.horizon,
-                                        self.period_steps, compiled=settings.resolved_jit(),
+                                        self.period_steps,
+                                        compiled=settings.resolved_jit(samples),
                                         reach=self._reach(settings))
         self.kind = loop.kind
         self._u0 = self.ocp.u_index(0)

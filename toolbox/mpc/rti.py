@@ -328,11 +328,12 @@ class NlpSolver:
                             int(stats.get("iter_count", 0)), elapsed, converged=ok)
 
 
-def make_solver(ocp: Ocp) -> RtiSolver | NlpSolver:
-    """The solver the settings ask for ("auto" choices resolved here)."""
+def make_solver(ocp: Ocp, samples: float = math.inf) -> RtiSolver | NlpSolver:
+    """The solver the settings ask for ("auto" choices resolved here; ``samples``: how many
+    the run will take, for ``jit = "auto"``)."""
     s = ocp.settings
     if s.solver == "rti":
-        return RtiSolver(ocp, s.resolved_qp_solver(), jit=s.resolved_jit(),
+        return RtiSolver(ocp, s.resolved_qp_solver(), jit=s.resolved_jit(samples),
                          line_search=s.line_search, max_iterations=s.iteration_cap,
                          tol=s.convergence_tol, budget=s.budget * s.period,
                          jit_required=s.jit is True)

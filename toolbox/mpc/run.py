@@ -56,15 +56,22 @@ def mpc_closed_loop(design: Any, **changes: Any) -> ClosedLoop:
     return design.closed_loop(**changes, external=ext, polar=None)
 
 
-def mpc_controller(design: Any, loop: ClosedLoop | None = None, solver: Any = None
-                   ) -> MpcController:
-    """The MPC for ``design`` (and its loop from ``mpc_closed_loop``)."""
+def run_samples(design: Any) -> float:
+    """The MPC samples of one run of the design's scenario."""
+    return design.simulation.duration / design.mpc.period
+
+
+def mpc_controller(design: Any, loop: ClosedLoop | None = None, solver: Any = None,
+                   samples: float | None = None) -> MpcController:
+    """The MPC for ``design`` (and its loop from ``mpc_closed_loop``); ``samples``: how many
+    it will run (default: one run of the scenario, ``run_samples``), for ``jit = "auto"``."""
     settings = check_mpc(design)
     loop = loop if loop is not None else mpc_closed_loop(design)
     pid = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
     fallback = PolarFallback(design.robot.nominal, design.polar, pid, settings.period,
                              settings.limits.torque, steering_limit(design, settings))
-    return MpcController(loop, settings, fallback, solver)
+    samples = run_samples(design) if samples is None else samples
+    return MpcController(loop, settings, fallback, solver, samples)
 
 
 def simulate_mpc(design: Any, solver: Any = None, meta: dict | None = None,

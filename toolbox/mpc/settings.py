@@ -10,6 +10,7 @@ and the terminal cost ``terminal.position |p_N - p_ref|^2 + terminal.speed (v_N 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -92,13 +93,22 @@ class MpcSettings:
             return self.qp_solver
         return "daqp" if self.horizon <= DAQP_MAX_HORIZON else "hpipm"
 
-    def resolved_jit(self) -> bool:
-        """``jit`` with "auto" (None) decided by whether a C compiler is present."""
+    def resolved_jit(self, samples: float = math.inf) -> bool:
+        """``jit`` with "auto" (None) decided by whether a C compiler is present and the run
+        is long enough to pay for the compile: at least ``JIT_AUTO_MIN_SAMPLES`` MPC samples
+        (``samples``: how many the run will take; inf, the default, for a controller that
+        runs on the robot)."""
         if self.jit is not None:
             return self.jit
         from toolbox import compiled
 
-        return compiled.compiler() is not None
+        return compiled.compiler() is not None and samples >= JIT_AUTO_MIN_SAMPLES
 
 
 RTI_ITERATIONS = 4
+# jit = "auto" compiles for runs of at least this many MPC samples: compiling one structure's
+# QP data and line search costs 12-20 s of CPU (measured: condensed QP data 7-9 s at -O1, the
+# line search 4-6 s) and saves 0.1-0.16 ms a sample (clearpath_jackal 0.28 -> 0.19 ms,
+# ackermann_polar 0.18 -> 0.09 ms, turtlebot3_burger 0.53 -> 0.37 ms, median per sample), so
+# it pays from about 1e5 samples; a check or a comparison of a design runs a few hundred
+JIT_AUTO_MIN_SAMPLES = 100_000

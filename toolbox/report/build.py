@@ -174,8 +174,10 @@ def build_reports(paths: Iterable[str | Path], out: str | Path = "reports", *,
             todo.append((path, key))
 
     def done(path: Path, data: dict) -> None:
-        seconds = sum(v for v in data.get("seconds", {}).values() if isinstance(v, float))
-        entries[path] = Entry.from_results(data, skipped=False, seconds=seconds)
+        stages = tuple((k, v) for k, v in data.get("seconds", {}).items()
+                       if isinstance(v, float))
+        entries[path] = Entry.from_results(data, skipped=False,
+                                           seconds=sum(v for _, v in stages), stages=stages)
         if progress:
             progress(len(entries), total, entries[path])
 

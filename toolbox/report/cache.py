@@ -80,7 +80,9 @@ class FigureCache:
 
     Kept under ``<out>/.figures/<source hash>/``: a change of the toolbox source starts a new
     folder (older ones are removed), so a figure is never reused across code that draws it
-    differently. Writes are atomic: parallel workers may race, never corrupt.
+    differently. Writes are atomic: parallel workers may race, never corrupt. Each PNG's
+    SHA-256 is kept beside it and checked before it is used: a damaged file (truncated, a
+    flipped byte) is drawn again and replaced, never embedded.
     """
 
     def __init__(self, out: str | Path) -> None:
@@ -108,11 +110,15 @@ class FigureCache:
         path = self.folder / f"{key}.png"
         notes = path.with_suffix(".json")
         try:
-            return path.read_bytes(), json.loads(notes.read_text(encoding="utf-8"))
+            data, meta = path.read_bytes(), json.loads(notes.read_text(encoding="utf-8"))
+            if isinstance(meta, dict) and meta.get("sha256") == hashlib.sha256(data).hexdigest():
+                return data, [str(p) for p in meta.get("problems", [])]
         except (OSError, ValueError):
             pass
         data, problems = make()
         self.folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(notes, json.dumps(list(problems)))
+        # the PNG first, then its notes: a notes file never vouches for a PNG not yet written
         atomic_write_bytes(path, data)
+        atomic_write_text(notes, json.dumps({"sha256": hashlib.sha256(data).hexdigest(),
+                                             "problems": list(problems)}))
         return data, list(problems)

@@ -6,12 +6,12 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from toolbox.report.data import ReportData
-from toolbox.report.figures import embed
 from toolbox.report.html import cell, esc, kv_table, table
 from toolbox.report.sections import SectionUnavailable, guarded_value, unit_of
 
 if TYPE_CHECKING:
     from toolbox.design.schema import Design
+    from toolbox.report.cache import FigureCache
 
 NAN_MEANS = {"reach_time_s": "not reached"}  # what NaN means for a metric, where not "n/a"
 
@@ -79,7 +79,7 @@ def comparison_rows(design: Design, metrics: dict[str, dict[str, Any]]
     return rows
 
 
-def comparison_section(data: ReportData) -> str:
+def comparison_section(data: ReportData, cache: FigureCache | None = None) -> str:
     d = data.design
     if d is None:
         raise SectionUnavailable("the design did not load")
@@ -108,17 +108,20 @@ def comparison_section(data: ReportData) -> str:
     if notes:
         body += "<ul>" + "".join(f"<li>{esc(n)}</li>" for n in notes) + "</ul>"
     body += _comparison_extras(comp)
-    figs = guarded_value(comp.figures, "comparison figures")
-    if isinstance(figs, str):
-        return body + figs
-    from toolbox.report.figures import lighten
+    from toolbox.report.cache import fingerprint
+    from toolbox.report.figures import embed_cached, lighten
+    from toolbox.workflows.compare_figures import time_figure, xy_figure
 
+    runs = ":".join(f"{fingerprint(r.data)}:{fingerprint(list(r.names))}"
+                    for r in comp.results.values())
+    what = f"{fingerprint(d)}:{comp.tolerance!r}:{runs}"
     captions = {"xy": "paths of both controllers over the reference",
                 "time": "speed, yaw rate, commands and distance to the target, both "
                         "controllers (polar + PID blue, MPC orange)"}
-    for fig_name, fig in figs.items():
-        body += embed(lighten(fig), f"compare-{fig_name}",
-                      f"PID versus MPC: {captions.get(fig_name, fig_name)}.")
+    for fig_name, draw in (("xy", xy_figure), ("time", time_figure)):
+        body += guarded_value(lambda n=fig_name, f=draw: embed_cached(
+            cache, f"compare-{n}:{what}", lambda: lighten(f(comp)), f"compare-{n}",
+            f"PID versus MPC: {captions[n]}."), "comparison figures")
     return body
 
 

@@ -19,6 +19,7 @@ class Entry:
     skipped: bool = False
     in_run: bool = True
     seconds: float = 0.0
+    stages: tuple[tuple[str, float], ...] = ()  # (stage, seconds) of this run, in order
     worst_margin: str = ""
     final_error: str = ""
     # (stage, message, internal): internal when the stage ended in a traceback (a bug), else
@@ -28,7 +29,8 @@ class Entry:
 
     @classmethod
     def from_results(cls, data: dict, *, skipped: bool, in_run: bool = True,
-                     seconds: float = 0.0) -> Entry:
+                     seconds: float = 0.0, stages: tuple[tuple[str, float], ...] = ()
+                     ) -> Entry:
         failures = data.get("failures")
         failures = failures if isinstance(failures, dict) else {}
         headline = data.get("headline") or {}
@@ -39,7 +41,7 @@ class Entry:
                    status_reason=str(data.get("status_reason", "")),
                    kind=data.get("kind"),
                    date_utc=str(data.get("provenance", {}).get("date_utc", "")),
-                   skipped=skipped, in_run=in_run, seconds=seconds,
+                   skipped=skipped, in_run=in_run, seconds=seconds, stages=stages,
                    failures=tuple((str(stage), str(f.get("message", "")),
                                    bool(f.get("detail")))
                                   for stage, f in failures.items()

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import base64
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from toolbox.design import Design
+    from toolbox.report.cache import FigureCache
     from toolbox.sim.results import SimulationResult
 
 DPI = 90
@@ -63,6 +64,18 @@ def render(fig: Figure, dpi: int = DPI) -> tuple[bytes, list[str]]:
 def embed(fig: Figure, name: str, caption: str, dpi: int = DPI) -> str:
     """``<figure>`` holding ``fig`` as an inline PNG; the figure is released afterwards."""
     data, problems = render(fig, dpi)
+    return embed_png(data, name, caption, problems)
+
+
+def embed_cached(cache: FigureCache | None, what: str, draw: Callable[[], Figure], name: str,
+                 caption: str) -> str:
+    """``embed(draw())``, the PNG taken from ``cache`` under the fingerprint ``what`` (every
+    number the figure shows) where it holds one; drawn here without a cache."""
+    def make() -> tuple[bytes, list[str]]:
+        with np.errstate(all="ignore"):
+            return render(draw())
+
+    data, problems = cache.png(what, make) if cache is not None else make()
     return embed_png(data, name, caption, problems)
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from toolbox.report.comparison_section import comparison_section
 from toolbox.report.data import Failure, ReportData
@@ -32,6 +32,9 @@ from toolbox.report.sections import (
     guarded,
     unit_of,
 )
+
+if TYPE_CHECKING:
+    from toolbox.report.cache import FigureCache
 
 DIFF_UNITS = {
     "mass": "kg", "body_radius": "m", "lin_friction": "N s/m", "ang_friction": "N m s/rad",
@@ -137,8 +140,11 @@ def controller_section(data: ReportData) -> str:
     return "".join(parts)
 
 
-def simulation_section(data: ReportData) -> str:
+def simulation_section(data: ReportData, cache: FigureCache | None = None) -> str:
+    """The run: its summary and figures (``cache``: PNGs shared with earlier runs of the same
+    numbers, keyed by the design and every logged value)."""
     from toolbox.report import figures
+    from toolbox.report.cache import fingerprint
 
     if "simulate" in data.failures:
         return failure_box(data.failures["simulate"])
@@ -154,22 +160,27 @@ def simulation_section(data: ReportData) -> str:
                    summary_rows(r.summary())), css_id="simulation-summary")
     odometry = "x_odo" in r
     seen = "true path, odometry estimate" if odometry else "true path"
-    body += embed(figures.path_figure(r), "path",
-                  f"Path in the plane: {seen}{' and reference' if 'x_ref' in r else ''}.")
-    body += embed(figures.speeds_figure(r), "speeds",
-                  "Wheel speeds: true, measured (encoders) and reference; yaw rate below."
-                  if odometry else "Speed: true and reference; yaw rate below.")
-    body += embed(figures.commands_figure(r, data.design), "commands",
-                  "Commands with their limits (dashed) and saturation flags.")
+    run = f"{fingerprint(data.design)}:{fingerprint(r.data)}:{fingerprint(list(r.names))}"
+
+    def cached(name: str, draw, caption: str) -> str:
+        return figures.embed_cached(cache, f"simulation-{name}:{run}", draw, name, caption)
+
+    body += cached("path", lambda: figures.path_figure(r),
+                   f"Path in the plane: {seen}{' and reference' if 'x_ref' in r else ''}.")
+    body += cached("speeds", lambda: figures.speeds_figure(r),
+                   "Wheel speeds: true, measured (encoders) and reference; yaw rate below."
+                   if odometry else "Speed: true and reference; yaw rate below.")
+    body += cached("commands", lambda: figures.commands_figure(r, data.design),
+                   "Commands with their limits (dashed) and saturation flags.")
     if odometry:
-        body += embed(figures.odometry_figure(r), "odometry",
-                      f"Odometry error over time ({encoder} encoders).")
+        body += cached("odometry", lambda: figures.odometry_figure(r),
+                       f"Odometry error over time ({encoder} encoders).")
     else:
         body += not_available("odometry error: this robot has no odometry (its controllers "
                               "see the true pose and speed)")
     if "distance" in r and "x_odo" not in r:  # the car: tracking in place of the odometry
-        body += embed(figures.tracking_figure(r), "tracking",
-                      "Distance to the reference point and heading error.")
+        body += cached("tracking", lambda: figures.tracking_figure(r),
+                       "Distance to the reference point and heading error.")
     return body
 
 
@@ -257,7 +268,9 @@ BUILDERS: dict[str, Callable[[ReportData], str]] = {
 
 def design_page(data: ReportData, cache: Any = None) -> str:
     """The complete page of one design; ``cache`` (a ``FigureCache``) shares loop figures."""
-    builders = {**BUILDERS, "loops": lambda d: loops_section(d, cache)}
+    builders = {**BUILDERS, "loops": lambda d: loops_section(d, cache),
+                "simulation": lambda d: simulation_section(d, cache),
+                "comparison": lambda d: comparison_section(d, cache)}
     body = "".join(section(ident, title, guarded(lambda b=builders[ident]: b(data),
                                                  f"the {title.lower()} section"),
                            open_=ident not in ("robot", "provenance"))

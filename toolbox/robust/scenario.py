@@ -198,11 +198,15 @@ class MpcScenario:
     robot); the same metrics as ``BatchScenario``."""
 
     def __init__(self, design, spec: ScenarioSpec, **changes) -> None:
-        from toolbox.mpc.run import mpc_closed_loop, mpc_controller
+        from toolbox.mpc.run import mpc_closed_loop, mpc_controller, run_samples
 
         self.design, self.spec = design, spec
         self.loop = mpc_closed_loop(design, **changes)  # changes: e.g. steering_lag
-        self.controller = mpc_controller(design, self.loop)
+        robots = design.uncertainty.samples if design.uncertainty is not None else 1
+        self.controller = mpc_controller(design, self.loop,
+                                         samples=robots * run_samples(design))
+        # every robot's run steps the same loop: its chunks are compiled where that pays
+        self.expected_steps = robots * round(design.simulation.duration / design.simulation.dt)
         self.engine = "MPC, robot by robot"
 
     def metrics(self, params: np.ndarray) -> dict[str, np.ndarray]:
@@ -212,7 +216,8 @@ class MpcScenario:
         cols: dict[str, list[float]] = {}
         for j in range(n):
             result = simulate(self.loop, self.design.simulation.duration,
-                              controller=self.controller, params=params[:, j])
+                              controller=self.controller, params=params[:, j],
+                              expected_steps=self.expected_steps)
             row = {"ok": float(result.status.ok)}
             if self.spec.target is not None:
                 tx, ty = self.spec.target

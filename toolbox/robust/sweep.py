@@ -25,14 +25,35 @@ from toolbox.errors import ToolboxError
 from toolbox.robust.evaluate import CHUNK, Requirement
 from toolbox.robust.executors import ChunkTask, Executor, make_executor, run_chunk
 from toolbox.robust.sensitivity import first_order_indices, rank_correlations, ranking
-from toolbox.robust.worstcase import SEARCH_STARTS, WorstFound, badness, search
+from toolbox.robust.worstcase import (
+    SEARCH_BUDGET,
+    SEARCH_STARTS,
+    SearchAccount,
+    WorstFound,
+    badness,
+    search,
+)
 
 if TYPE_CHECKING:
     from toolbox.design.schema import Design
 
 QUANTILES = (("q01", 0.01), ("q05", 0.05), ("q50", 0.50), ("q95", 0.95), ("q99", 0.99))
 
-Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class Step:
+    """Where a sweep is: ``phase`` ("sampling", "worst-case search", "sensitivity"), robots
+    ``done`` of the phase's ``total``, and ``later``: robots the phases after it may still
+    evaluate (the search's budget), so that a time left can count them."""
+
+    phase: str
+    done: int
+    total: int
+    later: int = 0
+
+
+Progress = Callable[[Step], None]
 
 
 @dataclass(frozen=True)
@@ -114,6 +135,8 @@ class SweepResult:
     executor: str = ""
     engine: str = ""
     elapsed_s: float = 0.0
+    search: SearchAccount | None = None
+    search_s: float = 0.0  # of elapsed_s, the worst-case search's
 
     @property
     def samples(self) -> int:
@@ -158,11 +181,14 @@ class SweepResult:
 def sweep_design(design: Design, samples: int | None = None, seed: int | None = None, *,
                  workers: int | None = None, scheduler: str | None = None,
                  executor: Executor | None = None, progress: Progress | None = None,
-                 search_iterations: int = 10) -> SweepResult:
+                 search_iterations: int = 10, search_budget: float = SEARCH_BUDGET
+                 ) -> SweepResult:
     """Sweep ``design`` over its ``[uncertainty]``: ``samples`` and ``seed`` default to the
     file's; ``workers``/``scheduler``/``executor`` choose where the chunks run (results do not
-    depend on it); ``progress(done, total)`` is called as chunks finish; ``search_iterations``
-    bounds the worst-case search (0: none)."""
+    depend on it); ``progress(step)`` is called as chunks finish and the phases go on
+    (``Step``); ``search_iterations`` bounds the worst-case search's rounds (0: none) and
+    ``search_budget`` its evaluations, as a fraction of the samples (``SEARCH_BUDGET``; inf:
+    unbounded)."""
     unc = design.uncertainty
     if unc is None:
         raise ToolboxError(f"{design.path}: has no [uncertainty] section to sweep over")
@@ -172,6 +198,9 @@ def sweep_design(design: Design, samples: int | None = None, seed: int | None = 
         raise ToolboxError(f"--samples must be >= 1, got {n}")
     if s < 0:
         raise ToolboxError(f"--seed must be >= 0, got {s}")
+    if not search_budget >= 0:
+        raise ToolboxError(f"--search-budget must be >= 0, got {search_budget}")
+    budget = search_budget * n if search_iterations > 0 else 0.0
     source, where = design.source, str(design.path)
     if not source:
         raise ToolboxError(f"{where}: the sweep needs the design's file text (load it with "
@@ -186,12 +215,15 @@ def sweep_design(design: Design, samples: int | None = None, seed: int | None = 
     ex = make_executor(n, workers, scheduler) if own else executor
     results: list[dict | None] = [None] * len(tasks)
     done = 0
+    later = int(min(budget, 1e12))
+    if progress is not None:
+        progress(Step("sampling", 0, n, later))
     try:
         for i, res in ex.run(tasks):
             results[i] = res
             done += tasks[i].stop - tasks[i].start
             if progress is not None:
-                progress(done, n)
+                progress(Step("sampling", done, n, later))
     finally:
         if own:
             ex.close()
@@ -200,9 +232,14 @@ def sweep_design(design: Design, samples: int | None = None, seed: int | None = 
     reqs = parent.requirements
     per = dict(design.robust.per_requirement) if design.robust is not None else {}
     worst_found: dict[str, WorstFound] = {}
+    account = None
+    t_search = time.perf_counter()
     if search_iterations > 0:
-        worst_found = _search(parent, unc, merged, values, reqs, search_iterations, source,
-                              where)
+        worst_found, account = _search(parent, unc, merged, values, reqs, search_iterations,
+                                       source, where, budget, progress)
+    t_search = time.perf_counter() - t_search
+    if progress is not None:
+        progress(Step("sensitivity", 0, 1))
     yields = []
     all_ok = np.ones(n, bool)
     for r in reqs:
@@ -224,49 +261,73 @@ def sweep_design(design: Design, samples: int | None = None, seed: int | None = 
             tuple(ranking(unc.keys, s1, rho)), per.get(r.name), worst_found.get(r.name),
             vals, ok, valid))
     dists = tuple(_distribution_json(p) for p in unc.parameters)
+    if progress is not None:
+        progress(Step("sensitivity", 1, 1))
     return SweepResult(
         design.name, where, s, unc.keys, dists, values, tuple(yields), int(all_ok.sum()),
         design.robust.min_yield if design.robust is not None else None,
-        design.robust is not None, ex.name, parent.engine, time.perf_counter() - t0)
+        design.robust is not None, ex.name, parent.engine, time.perf_counter() - t0,
+        account, t_search)
 
 
-def with_search(design: Design, sw: SweepResult, iterations: int = 10) -> SweepResult:
-    """``sw`` (a sweep of ``design``) with the worst-case search run from its worst samples:
-    the samples are not evaluated again."""
+def with_search(design: Design, sw: SweepResult, iterations: int = 10,
+                search_budget: float = SEARCH_BUDGET) -> SweepResult:
+    """``sw`` (a sweep of ``design``) with the worst-case search run from its worst samples
+    (``search_budget`` as in ``sweep_design``): the samples are not evaluated again."""
     from toolbox.robust.evaluate import evaluator_for
 
     parent = evaluator_for(design.source, str(design.path))
     merged = {}
     for r in sw.requirements:
         merged[r.name], merged[r.name + ":valid"] = r.values, r.valid
-    found = _search(parent, design.uncertainty, merged, sw.values, parent.requirements,
-                    iterations, design.source, str(design.path))
+    t0 = time.perf_counter()
+    found, account = _search(parent, design.uncertainty, merged, sw.values,
+                             parent.requirements, iterations, design.source, str(design.path),
+                             search_budget * sw.samples)
     reqs = tuple(dataclasses.replace(r, worst_found=found.get(r.name))
                  for r in sw.requirements)
-    return dataclasses.replace(sw, requirements=reqs)
+    return dataclasses.replace(sw, requirements=reqs, search=account,
+                               search_s=time.perf_counter() - t0)
 
 
-def _search(parent, unc, merged, values, reqs, iterations, source, where
-            ) -> dict[str, WorstFound]:
+def _search(parent, unc, merged, values, reqs, iterations, source, where,
+            budget: float = math.inf, progress: Progress | None = None
+            ) -> tuple[dict[str, WorstFound], SearchAccount]:
     names = [r.name for r in reqs if not r.name.endswith(".stable")]
     if not names:
-        return {}
+        return {}, SearchAccount(0, iterations, 0, budget, "none")
     senses = [r.sense for r in reqs if r.name in names]
-    starts = {}
-    for name, sense in zip(names, senses, strict=True):
-        bad = badness(merged[name], merged[name + ":valid"], sense)
-        order = np.argsort(-bad, kind="stable")[:SEARCH_STARTS]
-        starts[name] = values[order]
     boxes = [p.distribution.box for p in unc.parameters]
     lo = np.array([b[0] for b in boxes])
     hi = np.array([b[1] for b in boxes])
+    # as many starts per requirement (up to SEARCH_STARTS) as leave room in the budget for
+    # one round: the starts' own points and 2 per uncertain parameter from each start
+    per_start = 1 + 2 * int(np.sum(hi > lo))
+    k = next((k for k in range(SEARCH_STARTS, 0, -1)
+              if k * len(names) * per_start <= budget), 1)
+    if k * len(names) > budget:  # not even the start points fit: no search
+        return {}, SearchAccount(0, iterations, 0, budget, "budget")
+    starts = {}
+    for name, sense in zip(names, senses, strict=True):
+        bad = badness(merged[name], merged[name + ":valid"], sense)
+        order = np.argsort(-bad, kind="stable")[:k]
+        starts[name] = values[order]
     integer = np.array([p.distribution.integer for p in unc.parameters])
 
-    def evaluate(points: np.ndarray) -> dict[str, np.ndarray]:
-        return run_chunk(ChunkTask(source, where, 0, 0, points.shape[0], values=points))
+    used = [0]
+    total = int(min(budget, 1e12))
 
+    def evaluate(points: np.ndarray) -> dict[str, np.ndarray]:
+        out = run_chunk(ChunkTask(source, where, 0, 0, points.shape[0], values=points))
+        used[0] += points.shape[0]
+        if progress is not None:
+            progress(Step("worst-case search", used[0], max(total, used[0])))
+        return out
+
+    if progress is not None:
+        progress(Step("worst-case search", 0, total))
     return search(evaluate, names, senses, {n: n + ":valid" for n in names}, starts, lo, hi,
-                  integer, iterations)
+                  integer, iterations, max_evaluations=budget)
 
 
 def _distribution_json(p) -> dict:

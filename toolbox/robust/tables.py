@@ -10,7 +10,7 @@ from toolbox.formatting import finite_or_none, format_pair, number_text
 from toolbox.robust.worstcase import SEARCH_STARTS
 
 FOOTNOTE_STAR = ("* worst found: the worst value a local (compass) search reached from the "
-                 f"{SEARCH_STARTS} worst samples, inside the uncertainty box (uniform: "
+                 f"(up to {SEARCH_STARTS}) worst samples, inside the uncertainty box (uniform: "
                  "[low, high]; normal: mean +- 3 std); the design really reaches it, so it "
                  "is a lower bound on the true worst case (for a minimum margin: an upper "
                  "bound on the smallest), not a guarantee")
@@ -97,6 +97,8 @@ def sweep_table(sw) -> str:
         lines.append("  " + FOOTNOTE_WORDS)
     if any(r.worst_found is not None for r in sw.requirements):
         lines.append("  " + FOOTNOTE_STAR)
+    if sw.search is not None:
+        lines.append("  " + sw.search.describe())
     text = (f"overall yield {sw.overall_yield:.4f} ({sw.all_passed} of {sw.samples} samples "
             "meet every requirement)")
     if sw.min_yield is not None:
@@ -144,4 +146,5 @@ def sweep_json(sw) -> dict:
         "requirements": reqs,
         "yield": sw.overall_yield, "passed_samples": sw.all_passed, "min_yield": sw.min_yield,
         "passed": sw.passed if sw.has_robust else None,
+        "search": sw.search.to_json() if sw.search is not None else None,
     }

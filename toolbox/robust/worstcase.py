@@ -4,10 +4,12 @@ For each requirement, a compass search (pattern search) starts from its ``starts
 samples inside the uncertainty box (uniform: [low, high]; normal: mean +- 3 std within the
 truncation), in coordinates scaled to the box: it tries each parameter one step up and down,
 moves to the worst point found, and halves the step when nothing gets worse, for at most
-``iterations`` rounds. All trial points of all requirements in a round are evaluated as one
-batch. What it reports ("worst found") is a value the design really reaches inside the box,
-so the true worst case is at least as bad: it is a lower bound on the true worst case
-(an upper bound on the smallest margin), never a guarantee.
+``iterations`` rounds, and no further round once it would take the search past its budget of
+evaluations (``max_evaluations``: by default a share of the sweep's samples, so that the search
+costs a bounded part of the sweep, ``SEARCH_BUDGET``). All trial points of all requirements in
+a round are evaluated as one batch. What it reports ("worst found") is a value the design
+really reaches inside the box, so the true worst case is at least as bad: it is a lower bound
+on the true worst case (an upper bound on the smallest margin), never a guarantee.
 """
 
 from __future__ import annotations
@@ -18,6 +20,37 @@ from dataclasses import dataclass
 import numpy as np
 
 SEARCH_STARTS = 3  # the worst samples a search starts from
+# the search evaluates at most this fraction of the sweep's sample count (robots), its start
+# points included: it runs in one process while the samples run on every worker, so on two
+# workers it is at most 0.2 / (0.5 + 0.2) = 29 % of the sweep's time, on one 17 %
+SEARCH_BUDGET = 0.2
+
+
+@dataclass(frozen=True)
+class SearchAccount:
+    """What the search did: rounds run of those asked for, points evaluated against its
+    budget, and why it stopped ("rounds", "converged", "budget"; "none" when it had nothing to
+    search)."""
+
+    rounds: int
+    rounds_asked: int
+    evaluations: int
+    budget: float
+    stopped: str
+
+    def describe(self) -> str:
+        budget = "no budget" if self.budget == float("inf") else f"budget {self.budget:g}"
+        why = {"rounds": "it ran the rounds asked for", "converged": "every step fell below 1e-3",
+               "budget": "the next round would pass the budget (--search-budget)",
+               "none": "there was nothing to search"}[self.stopped]
+        return (f"worst-case search: {self.rounds} of {self.rounds_asked} rounds, "
+                f"{self.evaluations} evaluations ({budget}); stopped: {why}")
+
+    def to_json(self) -> dict:
+        return {"rounds": self.rounds, "rounds_asked": self.rounds_asked,
+                "evaluations": self.evaluations,
+                "budget": None if self.budget == float("inf") else self.budget,
+                "stopped": self.stopped}
 
 
 @dataclass(frozen=True)
@@ -42,11 +75,14 @@ def badness(values: np.ndarray, ok_run: np.ndarray, sense: str) -> np.ndarray:
 def search(evaluate: Callable[[np.ndarray], dict[str, np.ndarray]], names: list[str],
            senses: list[str], valid_key: dict[str, str], starts: dict[str, np.ndarray],
            lo: np.ndarray, hi: np.ndarray, integer: np.ndarray, iterations: int = 10,
-           step: float = 0.25) -> dict[str, WorstFound]:
+           step: float = 0.25, max_evaluations: float = float("inf")
+           ) -> tuple[dict[str, WorstFound], SearchAccount]:
     """Compass search per requirement from ``starts[name]`` (k, d) points.
 
     ``evaluate(points)`` returns per name the values and the validity array named
-    ``valid_key[name]``. Returns the worst point found per name."""
+    ``valid_key[name]``. Returns the worst point found per name, and what the search did;
+    a round whose points would take the evaluations past ``max_evaluations`` is not run (the
+    start points are always evaluated)."""
     d = lo.size
     span = np.where(hi > lo, hi - lo, 0.0)
 
@@ -71,6 +107,7 @@ def search(evaluate: Callable[[np.ndarray], dict[str, np.ndarray]], names: list[
         state[name]["bad"] = badness(res[name][sl], res[valid_key[name]][sl], senses[i])
         state[name]["val"] = res[name][sl].copy()
         at += k
+    rounds, stopped = 0, "rounds"
     for _ in range(iterations):
         trials, owners = [], []
         for name in names:
@@ -87,7 +124,12 @@ def search(evaluate: Callable[[np.ndarray], dict[str, np.ndarray]], names: list[
                         trials.append(s)
                         owners.append((name, j))
         if not trials:
+            stopped = "converged"
             break
+        if evaluations + len(trials) > max_evaluations:
+            stopped = "budget"
+            break
+        rounds += 1
         pts = np.stack(trials)
         res = evaluate(to_x(pts))
         evaluations += pts.shape[0]
@@ -109,4 +151,4 @@ def search(evaluate: Callable[[np.ndarray], dict[str, np.ndarray]], names: list[
         j = int(np.argmax(st["bad"]))
         out[name] = WorstFound(float(st["val"][j]), to_x(st["s"][j]),
                                bool(np.isfinite(st["bad"][j])), evaluations)
-    return out
+    return out, SearchAccount(rounds, iterations, evaluations, max_evaluations, stopped)

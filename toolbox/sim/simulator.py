@@ -27,6 +27,11 @@ MAX_LOG_VALUES = 50_000_000
 # mapaccum's construction time grows faster than linearly with its length; 200 steps keep it
 # (and the compiled chunk) small while the per-call overhead stays negligible
 DEFAULT_CHUNK = 200
+# a chunk is compiled only for a run of at least this many steps: compiling one costs 0.2-0.6 s
+# of CPU (measured on the shipped designs' 36 chunks) and saves about 1.1 us a step (CasADi's VM
+# 1.3 us, compiled C 0.2 us), so it pays from about 5e5 steps; a compiled chunk already in the
+# cache is used whatever the run's length (the same numbers, bit for bit)
+COMPILE_MIN_STEPS = 500_000
 
 
 def build_chunk(step: ca.Function, m: int) -> ca.Function:
@@ -65,7 +70,10 @@ class ChunkRunner:
     per-call conversion (it would cost more than the steps themselves).
     """
 
-    def __init__(self, step: ca.Function, m: int, compile: bool = False) -> None:
+    def __init__(self, step: ca.Function, m: int, compile: bool = False,
+                 build: bool = True) -> None:
+        """``compile``: run the compiled twin where one is cached, and (``build``) compile
+        it where not."""
         n_z, n_ext, n_p = step.size1_in(0), step.size1_in(1), step.size1_in(2)
         function, engine, so_path = None, "interpreted (CasADi VM)", None
         if compile:
@@ -81,7 +89,7 @@ class ChunkRunner:
         self.built = function is None  # False: loaded from the cache, nothing was built
         if function is None:
             function = build_chunk(step, m)
-            if compile:
+            if compile and build:
                 twin, engine = compiled.compile_function(function, so_path=so_path)
                 function = twin if twin is not None else function
         self.function = function
@@ -147,6 +155,7 @@ def simulate(
     meta: dict[str, Any] | None = None,
     compiled: bool = True,
     params: np.ndarray | None = None,
+    expected_steps: int | None = None,
 ) -> SimulationResult:
     """Run ``loop`` for ``duration`` [s] from its initial state; never raises on divergence.
 
@@ -155,7 +164,9 @@ def simulate(
     keeps the rows before it and its status says when and why. ``compiled`` lets repeated chunks
     run as C (see ``compiled.py``; bit-identical); ``meta["engine"]`` says what ran.
     ``params`` replaces the loop's parameter vector (``loop.parameters``: every number of the
-    design, e.g. one sampled robot of a sweep) without rebuilding the loop.
+    design, e.g. one sampled robot of a sweep) without rebuilding the loop. ``expected_steps``:
+    the steps this loop will run over all its runs (default this run's), which decides whether
+    compiling a chunk pays (``COMPILE_MIN_STEPS``).
     """
     n_steps = steps_for(duration, loop.dt)
     if (controller is None) != (loop.external is None):
@@ -196,9 +207,12 @@ def simulate(
             infos.append({"t": done * loop.dt, **info})
         runner = runners.get(m)
         if runner is None:
-            # compile the chunk length the run repeats; a one-off remainder stays interpreted
+            # the chunk length the run repeats runs compiled where cached, and is compiled
+            # where that pays (COMPILE_MIN_STEPS); a one-off remainder stays interpreted
             repeats = m == chunk and n_steps >= 2 * chunk
-            runner = runners[m] = ChunkRunner(step, m, compile=repeats and compiled)
+            runner = runners[m] = ChunkRunner(step, m, compile=repeats and compiled,
+                                              build=(expected_steps or n_steps)
+                                              >= COMPILE_MIN_STEPS)
         engines.add(runner.engine)
         z_all, log = runner(z, ext, params)
         bad = _first_bad(z_all, limits)
