@@ -250,7 +250,7 @@ def test_forced_solver_failure_falls_back_and_is_counted(nan):
 
     design = load_design(ACK_BED)
     loop = mpc_closed_loop(design)
-    inner = make_solver(Ocp(design.robot.nominal, design.mpc))
+    inner = make_solver(Ocp(design.robot.nominal, design.mpc), samples=0)  # interpreted
     failing = _Failing(inner, set(range(5, 35)), nan=nan)
     controller = mpc_controller(design, loop, solver=failing)
     result = simulate(loop, design.simulation.duration, controller=controller)
@@ -292,7 +292,7 @@ def test_benchmark_smoke():
                                                   "bench_mpc.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
-    out = bench.run_toolbox("ackermann_N20", 0.5)
+    out = bench.run_toolbox("ackermann_N20", 0.5, jit=False)  # compiling is not the point
     assert out["samples"] == 10 and out["failed"] == 0
     assert 0 < out["median_ms"] <= out["p95_ms"] <= out["max_ms"]
 

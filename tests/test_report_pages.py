@@ -177,8 +177,9 @@ def test_step_table_holds_the_numbers_the_figure_draws(reports):
 
 
 def chromium(tmp: Path, *args: str) -> subprocess.CompletedProcess:
-    profile = tmp / f"profile{len(list(tmp.glob('profile*')))}"
-    profile.mkdir()
+    import tempfile
+
+    profile = Path(tempfile.mkdtemp(prefix="profile", dir=tmp))  # one each: runs may overlap
     return subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *args],
                           capture_output=True, text=True, timeout=120)
 
@@ -248,9 +249,13 @@ def test_index_and_design_page_in_chromium(reports, tmp_path):
 def test_every_page_fits_1400_px_and_shows_no_nan(reports, tmp_path):
     """At 1400 px, with every section unfolded: no horizontal overflow, no "NaN" or "nan" in
     the visible text (a metric that does not apply reads n/a)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     out, run = reports
-    for page in [out / "index.html", *(out / e.slug / "report.html" for e in run.entries)]:
-        probe, _ = open_in_browser(page, tmp_path)
+    pages = [out / "index.html", *(out / e.slug / "report.html" for e in run.entries)]
+    with ThreadPoolExecutor(3) as pool:  # one Chromium per page, three at a time
+        probes = list(pool.map(lambda page: open_in_browser(page, tmp_path)[0], pages))
+    for page, probe in zip(pages, probes, strict=True):
         assert probe["errors"] == [], (page, probe["errors"])
         assert probe["overflow"] <= 0, (page, probe["overflow"])
         assert probe["nan"] == 0, page
@@ -310,11 +315,9 @@ def wall_clock(metric: str) -> bool:
 
 
 @needs_check
-def test_requirements_table_is_check(folders):
-    from toolbox.design import load_design
-
+def test_requirements_table_is_check(folders, shipped_checks):
     for path, folder in folders.items():
-        check = check_design(load_design(path))
+        check = shipped_checks[path]
         page = parse(folder / "report.html")
         rows = page.tables["requirements-table"][1:]
         assert [r[0][0] for r in rows] == [r.name for r in check.requirements]
@@ -330,14 +333,13 @@ def test_requirements_table_is_check(folders):
 
 
 @needs_check
-def test_margin_tables_are_check(folders):
+def test_margin_tables_are_check(folders, shipped_checks):
     """Every margin row holds check's number; the 2x2 loop's disk rows say which disk margin
     they are (multivariable or loop-at-a-time) and derive from its own alpha."""
     from toolbox.analysis.margins import disk_gain_phase
-    from toolbox.design import load_design
 
     for path, folder in folders.items():
-        check = check_design(load_design(path))
+        check = shipped_checks[path]
         page = parse(folder / "report.html")
         for name, analysis in check.loops.items():
             rows = rows_by_first(page.tables[f"margins-{name}"])
@@ -406,7 +408,7 @@ def test_comparison_table_is_compare(folders, monkeypatch):
 
 
 @needs_check
-def test_every_loop_has_its_figures(folders):
+def test_every_loop_has_its_figures(folders, shipped_checks):
     from toolbox.analysis.loops import design_loops
     from toolbox.design import load_design
     from toolbox.report.loop_section import same_loop
@@ -419,7 +421,7 @@ def test_every_loop_has_its_figures(folders):
         assert ("odometry" in names) == (design.kind == "diffdrive")
         loops = design_loops(design)
         shown: list[str] = []
-        for name in check_design(design).loops:
+        for name in shipped_checks[path].loops:
             expected = {f"{name}-{f}" for f in ("bode", "root_locus", "nyquist")}
             first = next((o for o in shown if same_loop(loops[o], loops[name])), None)
             if first is None:

@@ -39,8 +39,8 @@ class ProgressLine:
     the later ones may still evaluate, at the rate measured so far), rewritten in place on
     stderr; a new line per phase."""
 
-    def __init__(self, stream=sys.stderr) -> None:
-        self.stream = stream
+    def __init__(self, stream=None) -> None:
+        self.stream = sys.stderr if stream is None else stream  # the one of this call
         self.t0 = time.perf_counter()
         self.phase = ""
         self.evaluated = 0  # robots of the phases before this one
