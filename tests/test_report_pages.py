@@ -248,17 +248,30 @@ def test_index_and_design_page_in_chromium(reports, tmp_path):
 @needs_chromium
 def test_every_page_fits_1400_px_and_shows_no_nan(reports, tmp_path):
     """At 1400 px, with every section unfolded: no horizontal overflow, no "NaN" or "nan" in
-    the visible text (a metric that does not apply reads n/a)."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    the visible text (a metric that does not apply reads n/a). The design pages are laid out
+    in one Chromium run: their bodies one after another under the pages' own head (the same
+    stylesheet), so that any page that overflows makes the whole overflow; the index alone."""
     out, run = reports
-    pages = [out / "index.html", *(out / e.slug / "report.html" for e in run.entries)]
-    with ThreadPoolExecutor(3) as pool:  # one Chromium per page, three at a time
-        probes = list(pool.map(lambda page: open_in_browser(page, tmp_path)[0], pages))
-    for page, probe in zip(pages, probes, strict=True):
-        assert probe["errors"] == [], (page, probe["errors"])
-        assert probe["overflow"] <= 0, (page, probe["overflow"])
-        assert probe["nan"] == 0, page
+    index, _ = open_in_browser(out / "index.html", tmp_path)
+    heads, bodies = set(), []
+    for e in run.entries:
+        text = (out / e.slug / "report.html").read_text(encoding="utf-8")
+        head = re.search(r"<head>.*</head>", text, re.S).group(0)
+        heads.add(re.sub(r"<title>.*?</title>", "", head, flags=re.S))
+        body = re.search(r"<body[^>]*>(.*)</body>", text, re.S).group(1)
+        bodies.append(f'<div data-page="{e.slug}">{body}</div>')
+    assert len(heads) == 1  # one stylesheet and policy for every design page
+    combined = out / "all-pages.html"
+    combined.write_text(f"<!DOCTYPE html><html>{heads.pop()}<body>{''.join(bodies)}</body>"
+                        "</html>", encoding="utf-8")
+    pages, _ = open_in_browser(combined, tmp_path)
+    combined.unlink()
+    for what, probe in (("index", index), ("design pages", pages)):
+        assert probe["errors"] == [], (what, probe["errors"])
+        assert probe["overflow"] <= 0, (what, probe["overflow"])
+        assert probe["nan"] == 0, what
+    assert pages["figures"] == sum(len(parse(out / e.slug / "report.html").figures)
+                                   for e in run.entries)
 
 
 @needs_chromium
