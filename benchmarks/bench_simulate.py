@@ -82,27 +82,34 @@ def main() -> None:
     args = parser.parse_args()
 
     from toolbox.design import load_design
-    from toolbox.sim.simulator import simulate
+    from toolbox.sim.simulator import COMPILE_MIN_STEPS, simulate
 
     design = load_design(ROOT / "designs" / "seed" / "diffdrive_wheel_speed.toml")
     duration = design.simulation.duration
 
     t0 = time.perf_counter()
     loop = design.closed_loop()
-    result = simulate(loop, duration)
+    # compiled as a long run compiles it (a short one loads it only once it is cached)
+    result = simulate(loop, duration, expected_steps=COMPILE_MIN_STEPS)
     first = time.perf_counter() - t0
     assert result.status.ok and result.data.shape == (601, len(result.names))
+    plain = design.closed_loop()
+    interpreted = simulate(plain, duration, compiled=False)
+    assert (interpreted.data == result.data)[1:].all()  # bit for bit
 
     baseline = _median_time(plain_loop, args.repeat)
     warm = _median_time(lambda: simulate(loop, duration), args.repeat)
+    vm = _median_time(lambda: simulate(plain, duration, compiled=False), args.repeat)
     print("diffdrive_wheel_speed, seed mode, 600 steps of 5 ms")
     print(f"  plain Python loop (baseline, no logging): {baseline * 1e3:8.3f} ms")
-    print(f"  toolbox simulate, compiled loop reused:   {warm * 1e3:8.3f} ms "
-          f"({len(result.names)} signals logged per step)")
+    print(f"  toolbox simulate, compiled C, reused:     {warm * 1e3:8.3f} ms "
+          f"({len(result.names)} signals logged per step; {result.meta['engine']})")
+    print(f"  toolbox simulate, CasADi VM, reused:      {vm * 1e3:8.3f} ms "
+          "(a short run on a machine without the chunk cached)")
     print(f"  toolbox simulate, first run incl. build:  {first * 1e3:8.3f} ms")
-    print(f"  ratio baseline / simulate (reused):  {baseline / warm:6.2f}x")
-    print(f"  ratio baseline / simulate (first):   {baseline / first:6.2f}x")
-
+    print(f"  ratio baseline / simulate (compiled):  {baseline / warm:6.2f}x")
+    print(f"  ratio baseline / simulate (VM):        {baseline / vm:6.2f}x")
+    print(f"  ratio baseline / simulate (first):     {baseline / first:6.2f}x")
 
 if __name__ == "__main__":
     main()
