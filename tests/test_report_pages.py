@@ -380,12 +380,11 @@ def test_margin_tables_are_check(folders, shipped_checks):
             assert got == ok
 
 
-def test_comparison_table_is_compare(folders, monkeypatch):
+def test_comparison_table_is_compare(folders):
     """The table holds compare's numbers (angles in degrees), leaves out what does not apply
     (odometry of a car, NaN for both) and charges only the MPC with the MPC's limits."""
-    # the report's workers run interpreted (report/build.py); so does this comparison: the
-    # MPC's default jit = "auto" would otherwise compile here, equal only to rounding
-    monkeypatch.setenv("WMR_TOOLBOX_COMPILE", "0")
+    # the comparison here runs as the report's workers run it: a short run, so jit = "auto"
+    # compiles nothing (docs/commands.md) and the numbers are equal, not close
     compare = pytest.importorskip("toolbox.workflows.compare", reason="workflows absent")
     from toolbox.design import load_design
     from toolbox.report.comparison_section import LIMIT_METRICS

@@ -234,18 +234,13 @@ def _worker_init() -> None:
     """Ctrl-C reaches the whole process group: the main process handles it and stops the
     workers, which would otherwise each print a traceback.
 
-    The workers also run the closed loops interpreted unless ``WMR_TOOLBOX_COMPILE`` says
-    otherwise: a report's simulations are short, so compiling them (``toolbox/compiled.py``,
-    bit-identical results) costs more than it saves: about 8 s of CPU on a fresh machine,
-    nothing gained once cached.
+    What is compiled is decided where it pays (a report's simulations are short: nothing of
+    them is compiled, a chunk already cached is used; ``docs/commands.md``).
     """
     import signal
     import warnings
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # a robustness sweep runs thousands of robots: it keeps the caller's choice (batchc.py)
-    os.environ.setdefault("WMR_TOOLBOX_COMPILE_SWEEP", os.environ.get("WMR_TOOLBOX_COMPILE", "1"))
-    os.environ.setdefault("WMR_TOOLBOX_COMPILE", "0")
     # a worker's stderr is the terminal: numerical warnings would print there raw, between
     # the progress lines (the report's numbers are checked for finiteness where they are shown)
     warnings.simplefilter("ignore")
