@@ -93,8 +93,6 @@ def run(args: argparse.Namespace) -> int:
     if args.search < 0:
         raise ToolboxError(f"--search must be >= 0, got {args.search}")
     budget = SEARCH_BUDGET if args.search_budget is None else args.search_budget
-    if not budget >= 0:
-        raise ToolboxError(f"--search-budget must be >= 0, got {args.search_budget}")
     design = load_design(args.design)
     progress = None if args.quiet else ProgressLine()
     try:

@@ -141,7 +141,7 @@ def loop_figures(name: str, loop: Any, design: Design, cache: Any = None) -> str
     import importlib
 
     from toolbox.report.cache import fingerprint
-    from toolbox.report.figures import embed_png, lighten, render
+    from toolbox.report.figures import embed_cached, lighten
 
     try:
         plots = importlib.import_module("toolbox.analysis.plots")
@@ -168,14 +168,10 @@ def loop_figures(name: str, loop: Any, design: Design, cache: Any = None) -> str
     ]
     parts = []
     for fig_name, draw, caption in figures:
-        def make(draw=draw) -> tuple[bytes, list[str]]:
-            with np.errstate(all="ignore"):
-                return render(lighten(draw()))
-
         what = f"{fig_name}:{fingerprint(loop)}:{fingerprint(goals)}"
         parts.append(guarded(
-            lambda make=make, what=what, n=f"{name}-{fig_name}", c=f"{name}: {caption}":
-            _embed_cached(embed_png, cache, what, make, n, c), f"the {fig_name} plot"))
+            lambda draw=draw, what=what, n=f"{name}-{fig_name}", c=f"{name}: {caption}":
+            embed_cached(cache, what, lambda: lighten(draw()), n, c), f"the {fig_name} plot"))
     if name in STEP_LOOPS:
         parts.append(guarded(lambda: step_part(plots, name, loop, design), "the step plot"))
     return "".join(parts)
@@ -187,11 +183,6 @@ def unstable_sentence(plots: Any, loop: Any) -> str:
     bases = plots.unstable_bases(loop)
     return (f" The closed loop is UNSTABLE ({' and '.join(bases)}): it has no margins."
             if bases else "")
-
-
-def _embed_cached(embed_png, cache, what, make, name, caption) -> str:
-    data, problems = cache.png(what, make) if cache is not None else make()
-    return embed_png(data, name, caption, problems)
 
 
 STEP_ROWS = (("amplitude", "step amplitude", "m/s"), ("rise_time_s", "rise time 10-90 %", "s"),
