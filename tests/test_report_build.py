@@ -553,3 +553,21 @@ def test_a_report_analyses_each_design_once(tmp_path, monkeypatch):
     assert swept == {"ackermann_point_robust.toml": 1}
     page = (tmp_path / "out" / run.entries[2].slug / "report.html").read_text()
     assert 'id="robust-yield-table"' in page and 'id="requirements-table"' in page
+
+
+def test_mixed_absolute_relative_and_linked_paths_give_one_report(tmp_path, cheap,
+                                                                 monkeypatch):
+    """``toolbox report /abs/a.toml rel/b.toml link/c.toml``: one run, one index listing all
+    three, and every later run into the folder works too (it exited 3 for good before)."""
+    designs = copy_designs(tmp_path / "d")
+    (tmp_path / "link").symlink_to(tmp_path / "d")
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "out"
+    paths = [designs[0].resolve(), Path("d") / designs[1].name]
+    first = build_reports(paths, out, jobs=1)
+    assert len(first.entries) == 2 and first.index.is_file()
+    again = build_reports([Path("link") / designs[0].name, designs[1].resolve()], out, jobs=1,
+                          force=True)
+    assert {e.slug for e in again.entries} == {e.slug for e in first.entries}
+    index = (out / "index.html").read_text()
+    assert all(e.slug in index for e in first.entries)

@@ -10,11 +10,18 @@ The cache folder is ``$WMR_TOOLBOX_CACHE`` or ``$XDG_CACHE_HOME/wmr-toolbox`` (d
 ``~/.cache/wmr-toolbox``). ``WMR_TOOLBOX_COMPILE=0`` turns compilation off. Without a C
 compiler, or when compiling fails, the caller keeps the interpreted function; the reason is
 returned, never hidden.
+
+A cached file is never loaded on trust: its SHA-256 is recorded beside it (``<file>.sha256``)
+before it is moved into place, and checked before it is loaded (``verified``). A file that
+does not match (a flipped byte, a truncated copy, a file of a version that kept no record) is
+removed with one note, and built again: loading a damaged shared library could crash the
+process or compute other numbers.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -24,6 +31,47 @@ from pathlib import Path
 import casadi as ca
 
 FLAGS = ("-ffp-contract=off", "-fPIC", "-shared")
+LOG = logging.getLogger("toolbox.compiled")
+
+
+def _record(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def install(built: Path, so_path: Path) -> None:
+    """Move the freshly compiled ``built`` into the cache at ``so_path``, its SHA-256 recorded
+    beside it first (atomically, both), so that a reader never finds the file without it."""
+    record = _record(so_path)
+    tmp_record = built.with_name(built.name + ".sha256")
+    tmp_record.write_text(_digest(built) + "\n")
+    os.replace(tmp_record, record)
+    os.replace(built, so_path)
+
+
+def verified(so_path: Path) -> bool:
+    """Whether the cached ``so_path`` is there and whole (its SHA-256 is the one recorded when
+    it was written). A file that is not is removed, with its record and one note, so that the
+    caller builds it again."""
+    if not so_path.exists():
+        return False
+    try:
+        ok = _record(so_path).read_text().strip() == _digest(so_path)
+    except (OSError, UnicodeDecodeError):
+        ok = False
+    if not ok:
+        LOG.warning("toolbox: note: %s in the compile cache did not match its recorded "
+                    "SHA-256 (damaged, or written by a version that kept none): removed, "
+                    "built again", so_path.name)
+        for path in (so_path, _record(so_path)):
+            try:
+                path.unlink()
+            except OSError:
+                pass
+    return ok
 
 
 def cache_dir() -> Path:
@@ -94,7 +142,7 @@ def _cache_file(prefix: str, digest: hashlib._Hash, level: str, recipe: tuple[st
 def load_cached(name: str, so_path: Path | None) -> tuple[ca.Function | None, str]:
     """(the compiled function at ``so_path``, an account) or (None, "") when it is not there
     or does not load (the caller then builds and compiles it)."""
-    if so_path is None or not so_path.exists():
+    if so_path is None or not verified(so_path):
         return None, ""
     try:
         return ca.external(name, str(so_path)), f"compiled C ({so_path.name})"
@@ -122,7 +170,7 @@ def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
     name = fn.name()
     key = so_path.stem[len(name) + 1:]  # the file's stem, also for a keyed path
     folder = so_path.parent
-    if not so_path.exists():
+    if not verified(so_path):
         try:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
@@ -136,7 +184,7 @@ def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
                 if proc.returncode != 0:
                     first = (proc.stderr.strip().splitlines() or ["no output"])[0]
                     return None, f"interpreted (compiling failed: {first})"
-                os.replace(tmp_so, so_path)  # atomic: a concurrent reader never sees half a file
+                install(tmp_so, so_path)  # atomic: a concurrent reader never sees half a file
         except (OSError, subprocess.SubprocessError) as exc:
             return None, f"interpreted (compiling failed: {exc})"
     try:

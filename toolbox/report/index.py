@@ -25,7 +25,9 @@ def index_page(entries: Sequence[Entry]) -> str:
     for e in entries:
         by_name.setdefault(e.name, []).append(e)
     shared = {n: es for n, es in by_name.items() if len(es) > 1}
-    files = [Path(e.design_file) for e in entries if e.design_file]
+    # every path resolved one way (absolute, links followed): the designs may have been
+    # given as absolute, relative and linked paths, in this run and earlier ones
+    files = [Path(e.design_file).resolve() for e in entries if e.design_file]
     root = Path(os.path.commonpath([f.parent for f in files])) if files else None
     rows = []
     classes = []
@@ -64,7 +66,7 @@ def _file_link(design_file: str, root: Path | None) -> str:
     """The design file below the designs' common folder; the whole path on hover."""
     if not design_file:
         return "n/a"
-    path = Path(design_file)
+    path = Path(design_file).resolve()
     shown = path.relative_to(root) if root is not None and path.is_relative_to(root) else path
     return f'<span title="{esc(design_file)}">{_breakable(shown.as_posix())}</span>'
 

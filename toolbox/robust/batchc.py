@@ -258,7 +258,7 @@ def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CD
     """C ``source`` compiled by ``cc`` (default ``sweep_compiler()``) to a shared library
     (cached on disk by content, compiler and flags, as ``compiled.py``) and loaded; None when
     no C compiler is there or it fails."""
-    from toolbox.compiled import cache_dir
+    from toolbox.compiled import cache_dir, install, verified
 
     cc = sweep_compiler() if cc is None else cc
     if cc is None:
@@ -267,7 +267,7 @@ def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CD
     key = hashlib.sha256((source + " ".join((cc, *flags))).encode()).hexdigest()[:20]
     folder = cache_dir()
     so_path = folder / f"{prefix}_{key}.so"
-    if not so_path.exists():
+    if not verified(so_path):
         try:
             folder.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=folder) as tmp:
@@ -278,7 +278,7 @@ def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CD
                                       capture_output=True, text=True, timeout=600)
                 if proc.returncode != 0:
                     return None
-                os.replace(tmp_so, so_path)
+                install(tmp_so, so_path)
         except (OSError, subprocess.SubprocessError):
             return None
     try:
