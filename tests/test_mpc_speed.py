@@ -161,3 +161,34 @@ def test_jit_auto_compiles_only_where_it_pays(tmp_path, monkeypatch):
     monkeypatch.setenv("WMR_TOOLBOX_COMPILE", "0")
     plain = simulate_mpc(design)
     np.testing.assert_array_equal(run.data, plain.data)
+
+
+def test_the_mpc_s_numbers_do_not_depend_on_the_wall_clock(monkeypatch):
+    """By default (``deadline = "measured"``) the RTI's iterations stop by the cap and the
+    convergence test only: a budget of a microsecond gives the numbers of the default budget
+    bit for bit, also with two busy processes beside it (the oracle: the quiet run). With
+    ``deadline = "enforced"`` the same tiny budget stops every sample after one iteration."""
+    import subprocess
+    import sys
+
+    from toolbox.mpc import simulate_mpc
+
+    design = load_design(ROOT / "designs" / "robots" / "clearpath_jackal.toml")
+    quiet = simulate_mpc(design)
+    tiny = dataclasses.replace(design, mpc=dataclasses.replace(design.mpc, budget=1e-8))
+    busy = [subprocess.Popen([sys.executable, "-c",
+                              "import time\nt = time.time()\nwhile time.time() - t < 20: pass"])
+            for _ in range(2)]
+    try:
+        loaded = simulate_mpc(tiny)
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    np.testing.assert_array_equal(loaded.data, quiet.data)
+    iterations = [e["iterations"] for e in quiet.meta["controller_log"]]
+    assert max(iterations) > 1  # some samples iterate: a deadline would cut them
+    enforced = dataclasses.replace(tiny, mpc=dataclasses.replace(tiny.mpc,
+                                                                 deadline="enforced"))
+    cut = simulate_mpc(enforced)
+    assert {e["iterations"] for e in cut.meta["controller_log"]} == {1}

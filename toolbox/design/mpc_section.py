@@ -15,7 +15,11 @@
     line_search = true      # rti: globalised steps
     convergence_tol = 0.05  # rti: converged when the first input moves less than this
                             # fraction of its range in a full step
-    budget = 0.5            # rti: no further iteration past this fraction of the period
+    budget = 0.5            # rti: no further iteration past this fraction of the period,
+                            # with deadline = "enforced"
+    deadline = "measured"   # "measured": times measured and reported, iterations stopped by
+                            # the cap and the convergence test only (the same numbers on any
+                            # machine load); "enforced": the wall clock stops them too
     reachable_reference = true  # point targets: stage references within the speed limit's
                                 # reach (a far target makes Gauss-Newton fail to converge)
     allow_unlike_limits = false # toolbox compare although polar+PID is bound otherwise
@@ -73,6 +77,7 @@ def parse_mpc(table: Table, kind: str, dt: float, robot: Any = None,
     line_search = table.boolean("line_search", True)
     tol = table.number("convergence_tol", 0.05, positive=True, maximum=1.0)
     budget = table.number("budget", 0.5, positive=True, maximum=1.0)
+    deadline = table.string("deadline", "measured", ("measured", "enforced"))
     reachable = table.boolean("reachable_reference", True)
     unlike = table.boolean("allow_unlike_limits", False)
     weights = MpcWeights(**_weights(table.table("weights"), table, "weights",
@@ -94,6 +99,7 @@ def parse_mpc(table: Table, kind: str, dt: float, robot: Any = None,
                        terminal=terminal, solver=solver, qp_solver=qp_solver,
                        substeps=substeps, max_iterations=max_iterations, active=active,
                        jit=jit, line_search=line_search, convergence_tol=tol, budget=budget,
+                       deadline=deadline,
                        reachable_reference=reachable, compute_delay=compute_delay == "period",
                        allow_unlike_limits=unlike)
 

@@ -335,7 +335,8 @@ def make_solver(ocp: Ocp, samples: float = math.inf) -> RtiSolver | NlpSolver:
     if s.solver == "rti":
         return RtiSolver(ocp, s.resolved_qp_solver(), jit=s.resolved_jit(samples),
                          line_search=s.line_search, max_iterations=s.iteration_cap,
-                         tol=s.convergence_tol, budget=s.budget * s.period,
+                         tol=s.convergence_tol,
+                         budget=s.budget * s.period if s.deadline == "enforced" else math.inf,
                          jit_required=s.jit is True)
     return NlpSolver(ocp, "ipopt" if s.solver == "ipopt" else "sqpmethod", s.iteration_cap)
 

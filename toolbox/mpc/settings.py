@@ -70,7 +70,13 @@ class MpcSettings:
     jit: bool | None = None             # None ("auto"): compile where a C compiler is
     line_search: bool = True            # rti: globalised steps (see rti.py)
     convergence_tol: float = 0.05       # rti: first-input change per iteration, / its range
-    budget: float = 0.5                 # rti: iterations stop past this fraction of period
+    budget: float = 0.5                 # rti: iterations stop past this fraction of period,
+                                        # where the deadline is "enforced"
+    # "measured": the time of every sample is measured and reported (deadline misses), and
+    # only the iteration cap and the convergence test stop the iterations, so a run gives the
+    # same numbers on a quiet and a loaded machine; "enforced": the wall clock stops them too
+    # past ``budget`` of the period, as on the robot
+    deadline: Literal["measured", "enforced"] = "measured"
     reachable_reference: bool = True    # point targets: stage k no farther than the speed
                                         # limit carries the robot in k + 1 samples
     compute_delay: bool = False         # each command applied one period after measuring
