@@ -642,3 +642,31 @@ def test_keys_that_are_not_bare_are_quoted_in_messages(tmp_path):
             load_design(path)
         assert str(info.value).startswith(f"{path}: {key} is not a known key;"), info.value
         assert info.value.key == key
+
+
+def test_sweep_workers_stop_with_their_parent(tmp_path):
+    """kill -9 of `toolbox sweep` takes its worker processes with it within a second (they
+    lived on for minutes before)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    design = ROOT / "designs" / "robust" / "diffdrive_line_robust.toml"
+    proc = subprocess.Popen([sys.executable, "-m", "toolbox", "sweep", str(design), "--samples",
+                             "200000", "--workers", "2", "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children: list[int] = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(children) < 2:
+        time.sleep(0.2)
+        children = _workers_of(proc.pid)
+    assert len(children) >= 2, "the workers did not start"
+    time.sleep(1.0)  # the workers are running chunks
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end and any(_alive(c) for c in children):
+        time.sleep(0.05)
+    assert not any(_alive(c) for c in children), "workers outlived their parent"

@@ -89,7 +89,7 @@ class ProcessExecutor:
         self.workers = workers
         self.name = f"{workers} local processes"
         self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(
-            "spawn"))
+            "spawn"), initializer=_worker_init)
 
     def run(self, tasks: Sequence[ChunkTask]) -> Iterator[tuple[int, dict]]:
         from concurrent.futures.process import BrokenProcessPool
@@ -109,6 +109,18 @@ class ProcessExecutor:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker_init() -> None:
+    """A sweep's worker ends with the command that started it, however that one ends (a
+    parent-death signal and a watching thread, ``parallel.stop_with_parent``); Ctrl-C is the
+    main process's to handle."""
+    import signal
+
+    from toolbox.parallel import stop_with_parent
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop_with_parent()
 
 
 class DaskExecutor:
