@@ -123,21 +123,77 @@ def _worker_init() -> None:
     stop_with_parent()
 
 
-class DaskExecutor:
-    """The chunks as tasks of a running dask.distributed scheduler at ``address``."""
+DASK_CONNECT_S = 15.0  # the most a connection to a scheduler may take (a silent port hangs)
+DASK_WORKERS_S = 30.0  # the most the sweep waits for the scheduler's first worker
+DASK_PROTOCOLS = ("tcp://", "tls://", "ucx://", "inproc://")
 
-    def __init__(self, address: str) -> None:
+
+def dask_address(address: str) -> str:
+    """``address`` as dask.distributed takes it (``tcp://host:port``; ``host:port`` means
+    tcp), or ``ToolboxError`` for anything else (an empty string, a word, a web address)."""
+    import re
+
+    text = address.strip()
+    if not any(text.startswith(p) for p in DASK_PROTOCOLS):
+        if "://" in text:
+            raise ToolboxError(f"--scheduler {address!r}: not a dask scheduler address (the "
+                               f"protocols are {', '.join(DASK_PROTOCOLS)}; e.g. "
+                               "tcp://host:8786)")
+        text = "tcp://" + text
+    if not text.startswith("inproc://") and not re.fullmatch(
+            r"[a-z]+://(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):[0-9]{1,5}", text):
+        raise ToolboxError(f"--scheduler {address!r}: expected host:port or "
+                           "tcp://host:port (e.g. tcp://127.0.0.1:8786)")
+    return text
+
+
+class DaskExecutor:
+    """The chunks as tasks of a running dask.distributed scheduler at ``address``.
+
+    A cluster fault is the user's to act on, never a bug: an address that is not one, a port
+    where no scheduler answers within ``DASK_CONNECT_S`` (nothing there, a silent server, a web
+    server), a scheduler without a worker for ``DASK_WORKERS_S``, and a scheduler that goes
+    away mid-sweep each give one ``ToolboxError`` (exit 2); nothing is written."""
+
+    def __init__(self, address: str, connect_s: float = DASK_CONNECT_S,
+                 workers_s: float = DASK_WORKERS_S) -> None:
+        import threading
+        import time
+
         try:
             from distributed import Client
         except ImportError as exc:  # a dependency of the project: only a broken install
             raise ToolboxError("--scheduler needs dask.distributed (pip install "
                                "'dask[distributed]')") from exc
-        try:
-            self._client = Client(address, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise ToolboxError(f"--scheduler {address}: cannot connect to a dask scheduler "
-                               f"there ({exc})") from None
-        self.name = f"dask scheduler {address}"
+        self.address = dask_address(address)
+        box: dict = {}
+
+        def connect() -> None:  # in a thread: a silent server can hold the handshake
+            try:
+                box["client"] = Client(self.address, timeout=f"{connect_s}s")
+            except BaseException as exc:
+                box["error"] = exc
+
+        thread = threading.Thread(target=connect, daemon=True)
+        thread.start()
+        wait = 1.5 * connect_s + 1.0  # dask's own timeout, and a margin for its handshake
+        thread.join(wait)
+        if "client" not in box:
+            why = box.get("error")
+            what = (f"{type(why).__name__}: {why}" if why is not None
+                    else f"no answer within {wait:g} s")
+            raise ToolboxError(f"--scheduler {address}: no dask scheduler answers there "
+                               f"({what})") from None
+        self._client = box["client"]
+        end = time.monotonic() + workers_s
+        while not self._client.scheduler_info().get("workers"):
+            if time.monotonic() > end:
+                self._client.close()
+                raise ToolboxError(f"--scheduler {address}: the scheduler has no worker "
+                                   f"(waited {workers_s:g} s); start one with "
+                                   f"'dask worker {self.address}'")
+            time.sleep(0.2)
+        self.name = f"dask scheduler {self.address}"
 
     def run(self, tasks: Sequence[ChunkTask]) -> Iterator[tuple[int, dict]]:
         from distributed import as_completed as dask_completed
@@ -146,12 +202,38 @@ class DaskExecutor:
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in dask_completed(futures):
-                yield index[fut.key], fut.result()
+                try:
+                    result = fut.result()
+                except ToolboxError:
+                    raise
+                except Exception as exc:  # the cluster went away, or a worker with it
+                    if self._client.status == "running" and _is_task_error(exc):
+                        raise
+                    raise ToolboxError(f"--scheduler {self.address}: the cluster went away "
+                                       f"mid-sweep ({type(exc).__name__}: {exc}); nothing "
+                                       "was written") from None
+                yield index[fut.key], result
         finally:
-            self._client.cancel(futures)
+            try:
+                self._client.cancel(futures)
+            except Exception:
+                pass
 
     def close(self) -> None:
-        self._client.close()
+        try:
+            self._client.close(timeout=5)
+        except Exception:
+            pass
+
+
+def _is_task_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is the task's own error (a bug, reported as such), not the cluster's."""
+    from distributed.comm.core import CommClosedError
+
+    cluster = (CommClosedError, OSError, TimeoutError, EOFError)
+    name = type(exc).__name__
+    return not isinstance(exc, cluster) and name not in ("CancelledError", "FutureCancelledError",
+                                                         "KilledWorker")
 
 
 def make_executor(samples: int, workers: int | None = None, scheduler: str | None = None
