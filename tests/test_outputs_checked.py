@@ -109,3 +109,46 @@ def test_a_second_output_refused_leaves_the_first_unwritten(tmp_path, capsys, no
                  str(read_only_folder(tmp_path) / "x.png")])
     assert code == 2 and "--plot" in capsys.readouterr().err
     assert not ok.exists()
+
+
+def test_write_all_leaves_neither_when_the_second_output_fails(tmp_path):
+    """The oracle is the folder: after a full disk on the second of two outputs, neither new
+    file is there, the earlier versions are untouched and no temporary file is left."""
+    import errno
+
+    from toolbox.errors import OutputError
+    from toolbox.outputs import write_all
+
+    first, second = tmp_path / "c.xml", tmp_path / "c.json"
+    first.write_text("old xml")
+
+    def full(tmp: Path) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OutputError, match="No space left on device"):
+        write_all([(first, lambda tmp: tmp.write_text("new xml")), (second, full)])
+    assert first.read_text() == "old xml" and not second.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.xml"]
+    write_all([(first, lambda tmp: tmp.write_text("new xml")),
+               (second, lambda tmp: tmp.write_text("{}"))])
+    assert first.read_text() == "new xml" and second.read_text() == "{}"
+
+
+def test_check_on_a_full_disk_writes_neither_report(tmp_path, capsys, monkeypatch):
+    """``check --junit c.xml --json c.json`` when the disk fills while the JSON is written:
+    one line, exit 2, and no c.xml either (it was left behind before)."""
+    import errno
+
+    real = Path.write_text
+
+    def filling(self, data, *args, **kwargs):
+        if self.name.startswith(".c.json."):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", filling)
+    code = main(["check", str(SPEED), "--junit", str(tmp_path / "c.xml"), "--json",
+                 str(tmp_path / "c.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "No space left" in err, err
+    assert list(tmp_path.iterdir()) == []

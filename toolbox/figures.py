@@ -227,15 +227,22 @@ def legend(ax: Axes, outside: bool | None = None) -> None:
         ax.legend(seen.values(), seen.keys(), loc="best", fontsize="small")
 
 
-def save_figure(fig: Figure, path) -> None:
-    """Write a figure as PNG or SVG (by suffix), atomically."""
+def figure_writer(fig: Figure, path) -> Any:
+    """A writer of ``fig`` as PNG or SVG (by the suffix of ``path``) for ``outputs.write_all``
+    and ``outputs.atomic_write``."""
     from pathlib import Path
 
     from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write
 
     path = Path(path)
     fmt = path.suffix.lower().lstrip(".")
     if fmt not in ("png", "svg"):
         raise ToolboxError(f"{path}: plot files must end in .png or .svg")
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, dpi=110))
+    return lambda tmp: fig.savefig(tmp, format=fmt, dpi=110)
+
+
+def save_figure(fig: Figure, path) -> None:
+    """Write a figure as PNG or SVG (by suffix), atomically."""
+    from toolbox.outputs import atomic_write
+
+    atomic_write(path, figure_writer(fig, path))

@@ -146,46 +146,69 @@ def _is_stale(tmp: Path) -> bool:
 
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place."""
-    path = Path(path)
-    if path.is_symlink():  # write the file it points to; the link stays (and /dev/stdout is
-        path = path.resolve()  # never replaced by a file)
-    if is_stream(path):
+    return write_all([(path, write)])[0]
+
+
+def write_all(outputs: Sequence[tuple[str | Path, Callable[[Path], None]]]) -> list[Path]:
+    """Every ``(path, write)``: each written to a temporary file beside its path, and only
+    once all are written, renamed into place together. A failure while writing any of them
+    (a full disk, an error, an interrupt) leaves none written and the earlier versions as they
+    were. Streams (``/dev/stdout``, a FIFO) are written directly, after the files."""
+    staged: list[tuple[Path, Path, int]] = []  # (temporary, final path, its descriptor)
+    streams: list[tuple[Path, Callable[[Path], None]]] = []
+    done: list[Path] = []
+    try:
+        for raw, write in outputs:
+            path = Path(raw)
+            if path.is_symlink():  # write the file it points to; the link stays (and
+                path = path.resolve()  # /dev/stdout is never replaced by a file)
+            if is_stream(path):
+                streams.append((path, write))
+                continue
+            tmp, fd = _temporary(path)
+            staged.append((tmp, path, fd))
+            try:
+                write(tmp)
+                os.chmod(tmp, file_mode(path))
+            except OSError as exc:
+                if isinstance(exc, (BlockingIOError, InterruptedError)):
+                    raise
+                raise OutputError(f"{_say(path)}: could not be written "
+                                  f"({exc.strerror or exc})") from exc
+        for tmp, path, _ in staged:
+            os.replace(tmp, path)
+            done.append(path)
+    finally:
+        for tmp, _, fd in staged:
+            tmp.unlink(missing_ok=True)  # nothing left where a rename did not happen
+            os.close(fd)
+    for path, write in streams:
         try:
             write(path)
         except OSError as exc:
             raise OutputError(f"{_say(path)}: could not be written "
                               f"({exc.strerror or exc})") from exc
-        return path
+        done.append(path)
+    return done
+
+
+def _temporary(path: Path) -> tuple[Path, int]:
+    """A locked temporary file beside ``path`` (see ``remove_stale_temporaries``)."""
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(f"{_say(path)}: the folder {_say(parent)} does not exist")
     if path.is_dir():
         raise OutputError(f"{_say(path)}: is a folder; give a file name")
     remove_stale_temporaries(parent, path.name)
-    mode = file_mode(path)
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix,
                                         dir=parent)
     except OSError as exc:
         raise OutputError(f"{_say(path)}: cannot write in {_say(parent)} "
                           f"({exc.strerror or exc})") from None
-    tmp = Path(tmp_name)
-    try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX)  # held until the rename: see remove_stale_...
-        write(tmp)
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        tmp.unlink(missing_ok=True)
-        if isinstance(exc, OSError) and not isinstance(exc, (BlockingIOError,
-                                                             InterruptedError)):
-            raise OutputError(f"{_say(path)}: could not be written "
-                              f"({exc.strerror or exc})") from exc
-        raise
-    finally:
-        os.close(fd)
-    return path
+    if fcntl is not None:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # held until the rename: see remove_stale_...
+    return Path(tmp_name), fd
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:

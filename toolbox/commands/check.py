@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from toolbox.cli import say, warn_design
     from toolbox.design import load_design
     from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write_text, check_outputs
+    from toolbox.outputs import check_outputs, write_all
     from toolbox.workflows.check import check_runs
     from toolbox.workflows.check_output import (
         collect_design_files,
@@ -61,9 +61,13 @@ def run(args: argparse.Namespace) -> int:
     for check in results:  # what a run shows that no requirement asked (issue 11)
         for message in check.warnings:
             say(args, "warning", message)
+    outputs = []  # both or neither, also on a full disk
     if args.junit:
-        atomic_write_text(args.junit, junit_xml(results))
+        xml = junit_xml(results)
+        outputs.append((args.junit, lambda tmp: tmp.write_text(xml, encoding="utf-8")))
     if args.json:
-        atomic_write_text(args.json, json_text(results))
+        doc = json_text(results)
+        outputs.append((args.json, lambda tmp: tmp.write_text(doc, encoding="utf-8")))
+    write_all(outputs)
     print(format_table(results, quiet=args.quiet))
     return 0 if all(r.passed for r in results) else 1

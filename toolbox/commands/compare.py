@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from toolbox.cli import warn_design
     from toolbox.design import load_design
     from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write_text, check_outputs
+    from toolbox.outputs import check_outputs, write_all
     from toolbox.workflows.compare import compare_design
     from toolbox.workflows.run import PLOT_SUFFIXES
 
@@ -44,13 +44,16 @@ def run(args: argparse.Namespace) -> int:
     design = load_design(args.design)
     warn_design(args, design)
     comparison = compare_design(design, tolerance=args.tolerance)
+    outputs = []  # all or none, also on a full disk
     if args.json:
-        atomic_write_text(args.json, json.dumps(comparison.to_json(), indent=2) + "\n")
+        doc = json.dumps(comparison.to_json(), indent=2) + "\n"
+        outputs.append((args.json, lambda tmp: tmp.write_text(doc, encoding="utf-8")))
     if plot is not None:
-        from toolbox.figures import save_figure
+        from toolbox.figures import figure_writer
 
         figures = comparison.figures()
-        save_figure(figures["xy"], plot)
-        save_figure(figures["time"], time_plot)
+        outputs += [(plot, figure_writer(figures["xy"], plot)),
+                    (time_plot, figure_writer(figures["time"], time_plot))]
+    write_all(outputs)
     print(comparison.table())
     return 0

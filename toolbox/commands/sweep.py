@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     from toolbox.design import load_design
     from toolbox.errors import ToolboxError
-    from toolbox.outputs import atomic_write_text, check_outputs
+    from toolbox.outputs import check_outputs, write_all
     from toolbox.robust import sweep_design
     from toolbox.robust.worstcase import SEARCH_BUDGET
 
@@ -107,13 +107,15 @@ def run(args: argparse.Namespace) -> int:
               else "")
     print(f"({result.samples} samples in {result.elapsed_s:.1f} s on {result.executor}"
           f"{search}; closed loop: {result.engine})", file=sys.stderr)
+    outputs = []  # all or none, also on a full disk
     if args.json:
-        atomic_write_text(args.json, json.dumps(result.to_json(), indent=2, allow_nan=False)
-                          + "\n")
+        doc = json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n"
+        outputs.append((args.json, lambda tmp: tmp.write_text(doc, encoding="utf-8")))
     if plot is not None:
-        from toolbox.figures import save_figure
+        from toolbox.figures import figure_writer
 
         figures = result.figures()
-        save_figure(figures["histograms"], plot)
-        save_figure(figures["sensitivity"], sensitivity)
+        outputs += [(plot, figure_writer(figures["histograms"], plot)),
+                    (sensitivity, figure_writer(figures["sensitivity"], sensitivity))]
+    write_all(outputs)
     return 0 if result.passed else 1

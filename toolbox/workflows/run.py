@@ -97,17 +97,21 @@ def output_checks(csv_path: Any, plot_path: Any) -> list[tuple[Any, str, tuple[s
 
 def write_outputs(design: Design, result: SimulationResult, csv_path: Any = None,
                   plot_path: Any = None) -> None:
-    """The CSV (every column, the issue's first) and the plot of a run."""
-    from toolbox.outputs import atomic_write_text
+    """The CSV (every column, the issue's first) and the plot of a run: both or neither
+    (``outputs.write_all``)."""
+    from toolbox.outputs import write_all
 
+    outputs = []
     if csv_path is not None:
         first = CSV_COLUMNS[design.kind]
         columns = first + tuple(n for n in result.names if n not in first)
-        atomic_write_text(csv_path, result.to_csv(columns=columns))
+        text = result.to_csv(columns=columns)
+        outputs.append((csv_path, lambda tmp: tmp.write_text(text, encoding="utf-8")))
     if plot_path is not None:
-        from toolbox.figures import save_figure
+        from toolbox.figures import figure_writer
 
-        save_figure(result.plot().figure, plot_path)
+        outputs.append((plot_path, figure_writer(result.plot().figure, plot_path)))
+    write_all(outputs)
 
 
 def simulate_design(path: str | Path, *, integrator: str | None = None,
