@@ -14,6 +14,7 @@ and tracebacks, as they are).
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import sys
@@ -117,7 +118,7 @@ def run_command(run, args: argparse.Namespace) -> int:
     """``run(args)`` with the toolbox's exit codes, one-line errors and hidden warnings."""
     import warnings
 
-    from toolbox.errors import ExitCode, ToolboxError
+    from toolbox.errors import ExitCode, ToolboxError, printable
 
     debug = os.environ.get("WMR_TOOLBOX_DEBUG", "") not in ("", "0")
     with warnings.catch_warnings(record=not debug) as caught:
@@ -132,6 +133,22 @@ def run_command(run, args: argparse.Namespace) -> int:
         except BrokenPipeError:
             _silence_stdout()
             return ExitCode.PIPE_CLOSED
+        except MemoryError:  # the machine's limit, not a bug: the user can act on it
+            say(args, "error", "out of memory: the run needs more memory than this process "
+                "may use (shorten the duration, lower the samples, or raise the limit)")
+            code = ExitCode.BAD_INPUT
+        except OSError as exc:
+            if exc.errno not in ENVIRONMENT_ERRNOS:
+                if debug:
+                    raise
+                say(args, "internal error", f"{type(exc).__name__}: {exc} (a bug in the "
+                    f"toolbox, not in your input; the traceback is in "
+                    f"{save_traceback(args, exc)})")
+                code = ExitCode.INTERNAL
+            else:  # a full disk, a read-only or vanished file system: the user's to fix
+                where = f" ({printable(str(exc.filename), 120)})" if exc.filename else ""
+                say(args, "error", f"{exc.strerror or exc}{where}")
+                code = ExitCode.BAD_INPUT
         except Exception as exc:  # a bug: one line, the traceback to a file
             if debug:
                 raise
@@ -144,6 +161,12 @@ def run_command(run, args: argparse.Namespace) -> int:
             f"(first: {first.category.__name__}: {first.message}); WMR_TOOLBOX_DEBUG=1 shows "
             "them")
     return code
+
+
+# errors of the machine the user can fix (a full disk or quota, a read-only file system, a
+# permission, a file system that went away): exit 2 with their own words, never "a bug"
+ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                      errno.EIO, errno.ENODEV, errno.ESTALE}
 
 
 def save_traceback(args: argparse.Namespace, exc: BaseException) -> str:

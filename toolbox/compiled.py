@@ -32,6 +32,9 @@ import casadi as ca
 
 FLAGS = ("-ffp-contract=off", "-fPIC", "-shared")
 LOG = logging.getLogger("toolbox.compiled")
+# the most one compile may take: the largest (the MPC's condensed QP data at N = 50) takes
+# about 20 s here; a compiler that hangs leaves the function interpreted, with one note
+COMPILE_TIMEOUT_S = 120.0
 
 
 def _record(path: Path) -> Path:
@@ -150,7 +153,7 @@ def load_cached(name: str, so_path: Path | None) -> tuple[ca.Function | None, st
         return None, ""
 
 
-def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0,
+def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = COMPILE_TIMEOUT_S,
                      so_path: Path | None = None, expand: bool = False
                      ) -> tuple[ca.Function | None, str]:
     """(compiled twin or None, a one-line account of what happened).
@@ -185,6 +188,10 @@ def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = 600.0
                     first = (proc.stderr.strip().splitlines() or ["no output"])[0]
                     return None, f"interpreted (compiling failed: {first})"
                 install(tmp_so, so_path)  # atomic: a concurrent reader never sees half a file
+        except subprocess.TimeoutExpired:
+            LOG.warning("toolbox: note: compiling %s took more than %g s: it runs interpreted "
+                        "(the same numbers)", name, timeout)
+            return None, f"interpreted (compiling took more than {timeout:g} s)"
         except (OSError, subprocess.SubprocessError) as exc:
             return None, f"interpreted (compiling failed: {exc})"
     try:

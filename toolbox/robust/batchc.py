@@ -258,7 +258,7 @@ def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CD
     """C ``source`` compiled by ``cc`` (default ``sweep_compiler()``) to a shared library
     (cached on disk by content, compiler and flags, as ``compiled.py``) and loaded; None when
     no C compiler is there or it fails."""
-    from toolbox.compiled import cache_dir, install, verified
+    from toolbox.compiled import COMPILE_TIMEOUT_S, LOG, cache_dir, install, verified
 
     cc = sweep_compiler() if cc is None else cc
     if cc is None:
@@ -275,10 +275,15 @@ def compile_shared(source: str, prefix: str, cc: str | None = None) -> ctypes.CD
                 c_path.write_text(source)
                 tmp_so = Path(tmp) / f"{prefix}.so"
                 proc = subprocess.run([cc, *flags, str(c_path), "-o", str(tmp_so), "-lm"],
-                                      capture_output=True, text=True, timeout=600)
+                                      capture_output=True, text=True,
+                                      timeout=COMPILE_TIMEOUT_S)
                 if proc.returncode != 0:
                     return None
                 install(tmp_so, so_path)
+        except subprocess.TimeoutExpired:
+            LOG.warning("toolbox: note: compiling %s took more than %g s: the sweep runs "
+                        "without it (the same numbers)", prefix, COMPILE_TIMEOUT_S)
+            return None
         except (OSError, subprocess.SubprocessError):
             return None
     try:
