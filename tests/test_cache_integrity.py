@@ -79,3 +79,20 @@ def test_a_damaged_sweep_library_gives_the_clean_sweep(how, tmp_path):
     assert second.returncode == first.returncode, second.stderr
     assert "did not match its recorded SHA-256" in second.stderr
     assert (tmp_path / "again.json").read_text() == (tmp_path / "clean.json").read_text()
+
+
+@needs_cc
+def test_an_unwritable_cache_folder_means_interpreted_runs_and_one_note(tmp_path, monkeypatch,
+                                                                        caplog):
+    """The oracle: the same run without compiling, bit for bit."""
+    from toolbox.design import load_design
+    from toolbox.sim.simulator import COMPILE_MIN_STEPS, simulate
+
+    monkeypatch.setenv("WMR_TOOLBOX_CACHE", "/sys/wmr-toolbox-cache")  # cannot be created
+    design = load_design(SEED)
+    run = simulate(design.closed_loop(), design.simulation.duration,
+                   expected_steps=COMPILE_MIN_STEPS)
+    plain = simulate(design.closed_loop(), design.simulation.duration, compiled=False)
+    assert "compiled" not in run.meta["engine"]
+    np.testing.assert_array_equal(run.data, plain.data)
+    assert caplog.text.count("cannot be written") == 1

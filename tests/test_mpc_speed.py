@@ -186,6 +186,22 @@ def test_the_mpc_s_numbers_do_not_depend_on_the_wall_clock(monkeypatch):
             p.kill()
             p.wait()
     np.testing.assert_array_equal(loaded.data, quiet.data)
+    # and what toolbox compare prints of it: every number but the measured times
+    sys.path.insert(0, str(ROOT / "tests"))
+    from same_outputs import stable
+
+    from toolbox.workflows.compare import compare_design
+
+    busy = [subprocess.Popen([sys.executable, "-c",
+                              "import time\nt = time.time()\nwhile time.time() - t < 20: pass"])
+            for _ in range(2)]
+    try:
+        loaded_json = stable(compare_design(tiny).to_json())
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    assert loaded_json == stable(compare_design(design).to_json())
     iterations = [e["iterations"] for e in quiet.meta["controller_log"]]
     assert max(iterations) > 1  # some samples iterate: a deadline would cut them
     enforced = dataclasses.replace(tiny, mpc=dataclasses.replace(tiny.mpc,

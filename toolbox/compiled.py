@@ -20,6 +20,7 @@ process or compute other numbers.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -43,6 +44,12 @@ def _record(path: Path) -> Path:
 
 def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@functools.cache
+def _note_unwritable(folder: str, reason: str) -> None:
+    LOG.warning("toolbox: note: the compile cache %s cannot be written (%s): the functions "
+                "run interpreted (the same numbers)", folder, reason)
 
 
 def install(built: Path, so_path: Path) -> None:
@@ -192,7 +199,10 @@ def compile_function(fn: ca.Function, level: str = "-O2", timeout: float = COMPI
             LOG.warning("toolbox: note: compiling %s took more than %g s: it runs interpreted "
                         "(the same numbers)", name, timeout)
             return None, f"interpreted (compiling took more than {timeout:g} s)"
-        except (OSError, subprocess.SubprocessError) as exc:
+        except OSError as exc:  # a cache folder that cannot be written: one note per folder
+            _note_unwritable(str(folder), exc.strerror or str(exc))
+            return None, f"interpreted (compiling failed: {exc})"
+        except subprocess.SubprocessError as exc:
             return None, f"interpreted (compiling failed: {exc})"
     try:
         return ca.external(name, str(so_path)), f"compiled C ({so_path.name})"
