@@ -138,6 +138,8 @@ class Campaign:
         files = sorted(p for p in (out / ".figures").rglob("*") if p.is_file())
         for path in files[:: max(1, len(files) // max(figures, 1))][:figures]:
             for how in ("0.500", "half"):
+                if not path.exists():  # the cache moved (another toolbox source): done
+                    break
                 damage(path, how)
                 got = finish(toolbox([*report, str(out)], cache))
                 self.judge(f"report after {path.name} damaged ({how})", got, clean_report,
