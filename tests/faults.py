@@ -166,7 +166,9 @@ class Campaign:
                 time.sleep(rng.uniform(0.05, max(0.1, 0.9 * span)))
                 kids = descendants(proc.pid)
                 proc.send_signal(signal.SIGKILL)
-                proc.communicate()
+                proc.wait()  # not communicate(): a surviving child would hold the pipes
+                for stream in (proc.stdout, proc.stderr):
+                    stream.close()
                 kids += [c for c in descendants(proc.pid) if c not in kids]
                 end = time.monotonic() + 1.0
                 while time.monotonic() < end and any(alive(c) for c in kids):

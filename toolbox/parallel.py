@@ -121,11 +121,15 @@ def stop_with_parent() -> None:
     """End this worker as soon as the main process ends, even when that one is killed (a
     worker would otherwise finish its item, and a pool's idle worker wait forever): the
     kernel's parent-death signal on Linux, and a thread that watches the parent everywhere."""
+    import multiprocessing
     import signal
     import threading
     import time
 
-    parent = os.getppid()
+    # the parent as it was when this process was started: it may have died while this one
+    # imported (then getppid() is already another process, and nothing would fire)
+    spawner = multiprocessing.parent_process()
+    parent = spawner.pid if spawner is not None and spawner.pid else os.getppid()
     try:
         import ctypes
 
