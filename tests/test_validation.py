@@ -553,28 +553,35 @@ def test_broken_pipe_ends_quietly(tmp_path):
 
 def test_report_workers_stop_with_their_parent(tmp_path):
     """kill -9 of `toolbox report` takes its worker processes with it at once."""
-    import os
-    import signal
-    import subprocess
     import sys
-    import time
 
     code = ("import sys; from toolbox.report.build import build_reports; "
             "build_reports(sys.argv[1:3], sys.argv[3], jobs=2)")
     out = tmp_path / "reports"
-    proc = subprocess.Popen([sys.executable, "-c", code, str(SEED / "diffdrive_trajectory.toml"),
-                             str(SEED / "diffdrive_wheel_speed.toml"), str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _kill_and_expect_no_worker([sys.executable, "-c", code,
+                                str(SEED / "diffdrive_trajectory.toml"),
+                                str(SEED / "diffdrive_wheel_speed.toml"), str(out)], within=3.0)
+
+
+def _kill_and_expect_no_worker(command: list[str], within: float) -> None:
+    """Start ``command``, wait for two worker processes, SIGKILL it a second later: no worker
+    may be alive ``within`` seconds after."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     children: list[int] = []
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(children) < 2:
         time.sleep(0.2)
         children = _workers_of(proc.pid)
     assert len(children) >= 2, "the workers did not start"
-    time.sleep(1.0)  # the workers are importing or rendering
+    time.sleep(1.0)  # the workers are importing or running
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    end = time.monotonic() + 3.0
+    end = time.monotonic() + within
     while time.monotonic() < end and any(_alive(c) for c in children):
         time.sleep(0.05)
     assert not any(_alive(c) for c in children), "workers outlived their parent"
@@ -644,29 +651,11 @@ def test_keys_that_are_not_bare_are_quoted_in_messages(tmp_path):
         assert info.value.key == key
 
 
-def test_sweep_workers_stop_with_their_parent(tmp_path):
+def test_sweep_workers_stop_with_their_parent():
     """kill -9 of `toolbox sweep` takes its worker processes with it within a second (they
     lived on for minutes before)."""
-    import os
-    import signal
-    import subprocess
     import sys
-    import time
 
     design = ROOT / "designs" / "robust" / "diffdrive_line_robust.toml"
-    proc = subprocess.Popen([sys.executable, "-m", "toolbox", "sweep", str(design), "--samples",
-                             "200000", "--workers", "2", "--quiet"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    children: list[int] = []
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(children) < 2:
-        time.sleep(0.2)
-        children = _workers_of(proc.pid)
-    assert len(children) >= 2, "the workers did not start"
-    time.sleep(1.0)  # the workers are running chunks
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    end = time.monotonic() + 1.0
-    while time.monotonic() < end and any(_alive(c) for c in children):
-        time.sleep(0.05)
-    assert not any(_alive(c) for c in children), "workers outlived their parent"
+    _kill_and_expect_no_worker([sys.executable, "-m", "toolbox", "sweep", str(design),
+                                "--samples", "200000", "--workers", "2", "--quiet"], within=1.0)

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from toolbox.errors import ToolboxError
+from toolbox.formatting import finite_or_none
 from toolbox.robust.evaluate import CHUNK, Requirement
 from toolbox.robust.executors import ChunkTask, Executor, make_executor, run_chunk
 from toolbox.robust.sensitivity import first_order_indices, rank_correlations, ranking
@@ -336,11 +337,7 @@ def _distribution_json(p) -> dict:
     if d.kind == "uniform":
         out.update(low=d.low, high=d.high)
     else:
-        out.update(mean=d.mean, std=d.std, low=_finite_or_none(d.low),
-                   high=_finite_or_none(d.high))
+        out.update(mean=d.mean, std=d.std, low=finite_or_none(d.low),
+                   high=finite_or_none(d.high))
     out["integer"] = d.integer
     return out
-
-
-def _finite_or_none(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
