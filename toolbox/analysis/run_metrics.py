@@ -32,6 +32,17 @@ Definitions (SI units; ``nan`` where a metric does not apply, ``None`` in JSON):
   turns through small increments and does not count); ``chatter_per_s`` the
   largest over the channels, and ``chattering`` = 1 when it exceeds ``CHATTER_LIMIT``
   (1 reversal per second; measured: a chattering RTI 1.5 to 9 /s, smooth runs at most 0.7 /s);
+- oscillation (``analysis/oscillation.py``; the outer loop judged, issue 21), per signal s
+  (Ackermann: the ``steering`` command and the yaw rate ``omega``; differential drive: the
+  polar's ``omega_ref`` command where it runs and the yaw rate ``omega``), from every
+  simulation step: ``oscillation_<s>_per_s`` the swings of at least 10 % of the signal's range
+  per second in the worst 2 s window (turning points with a 5 % hysteresis, so quantisation
+  noise and a single overshoot never count), ``oscillation_<s>_max_swing_pct`` the largest
+  swing in % of the range (lock to lock: 100 %); ``oscillation_per_s`` the largest rate and
+  ``oscillating`` = 1 when it exceeds ``OSCILLATION_LIMIT`` (1 swing per second). The range
+  (``oscillation_spans``): twice the steering limit; twice the polar's ``w_max``; for the
+  car's yaw rate twice v_max tan(steering limit) / wheelbase (v_max: the polar's, else the
+  MPC's speed limit); where none is declared, twice the largest |value| of the run;
 - named limits (``LIMIT_UNITS``): ``excess_<limit>`` the largest excess of the plant over
   the declared limit at any simulation step (unit of the limit, 0 when held) and
   ``excess_<limit>_of_limit_pct`` that excess in % of the limit;
@@ -53,6 +64,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from toolbox.analysis.limit_excess import run_excess
+from toolbox.analysis.oscillation import OSCILLATION_LIMIT, Oscillation, oscillation
 from toolbox.design.bindings import (
     INPUT_LIMITS,
     command_channels,
@@ -195,8 +207,69 @@ def run_metrics(design: Design, result: SimulationResult, settings: MpcSettings,
     m["max_state_violation"] = worst_state
     m.update(named)
     m.update(command_smoothness(design, result))
+    m.update(oscillation_metrics(run_oscillation(design, result)))
     m.update(_timing(result, settings))
     return m
+
+
+OSCILLATION_UNITS = {"steering": "rad", "omega": "rad/s", "omega_ref": "rad/s"}
+
+
+def oscillation_spans(design: Design, result: SimulationResult) -> dict[str, float]:
+    """The range [unit of the signal] each oscillating signal is judged against (module
+    docstring), for the signals the run has."""
+    polar = design.polar
+    out: dict[str, float] = {}
+
+    def observed(name: str) -> float:
+        a = np.asarray(result[name][1:], dtype=float)
+        a = a[np.isfinite(a)]
+        return 2.0 * float(np.max(np.abs(a))) if a.size else math.nan
+
+    if design.kind == "ackermann":
+        steer = command_channels(design)["steering"]
+        out["steering"] = 2.0 * steer if math.isfinite(steer) else observed("steering")
+        v_max = polar.v_max if polar is not None else math.nan
+        if not math.isfinite(v_max) and design.mpc is not None:
+            lim = mpc_limits(design)
+            v_max = max(abs(lim.speed_max), abs(lim.speed_min))
+        wheelbase = design.robot.nominal.wheelbase
+        yaw = v_max * math.tan(min(abs(steer), 1.5)) / wheelbase
+        out["omega"] = 2.0 * yaw if math.isfinite(yaw) and yaw > 0 else observed("omega")
+    else:
+        w_max = polar.w_max if polar is not None else math.nan
+        if "omega_ref" in result:
+            out["omega_ref"] = 2.0 * w_max if math.isfinite(w_max) else observed("omega_ref")
+        out["omega"] = 2.0 * w_max if math.isfinite(w_max) else observed("omega")
+    return {k: v for k, v in out.items() if k in result and math.isfinite(v) and v > 0}
+
+
+def run_oscillation(design: Design, result: SimulationResult) -> dict[str, Oscillation]:
+    """The oscillation of each signal of the run (module docstring), at every simulation step
+    (a command held over the MPC's period gives plateaus, which are no turning points)."""
+    return {name: oscillation(result.t[1:], result[name][1:], span)
+            for name, span in oscillation_spans(design, result).items()}
+
+
+def oscillation_metrics(osc: dict[str, Oscillation]) -> dict[str, float]:
+    """``oscillation_<s>_per_s``, ``oscillation_<s>_max_swing_pct``, the worst rate
+    ``oscillation_per_s`` and the ``oscillating`` flag (module docstring)."""
+    out: dict[str, float] = {}
+    for name, o in osc.items():
+        out[f"oscillation_{name}_per_s"] = o.rate_per_s
+        out[f"oscillation_{name}_max_swing_pct"] = o.max_swing_pct
+    worst = max((o.rate_per_s for o in osc.values()), default=0.0)
+    out["oscillation_per_s"] = worst
+    out["oscillating"] = float(worst > OSCILLATION_LIMIT)
+    return out
+
+
+def worst_oscillation(osc: dict[str, Oscillation]) -> tuple[str, Oscillation] | None:
+    """The signal with the largest rate (ties: the largest swing); None without signals."""
+    if not osc:
+        return None
+    name = max(osc, key=lambda k: (osc[k].rate_per_s, osc[k].max_swing_pct))
+    return name, osc[name]
 
 
 def command_smoothness(design: Design, result: SimulationResult) -> dict[str, float]:

@@ -18,8 +18,15 @@ import numpy as np
 from toolbox.analysis.limit_excess import WARN_EXCESS_PCT, worst_excess
 from toolbox.analysis.loop_analysis import COMMON_UNITS, MARGIN_UNITS, LoopAnalysis
 from toolbox.analysis.margins import MarginSet
+from toolbox.analysis.oscillation import OSCILLATION_LIMIT
 from toolbox.analysis.perturbed import CommonMargins
-from toolbox.analysis.run_metrics import CHATTER_LIMIT, run_smoothness
+from toolbox.analysis.run_metrics import (
+    CHATTER_LIMIT,
+    OSCILLATION_UNITS,
+    run_oscillation,
+    run_smoothness,
+    worst_oscillation,
+)
 from toolbox.analysis.stability import pole_damping
 from toolbox.analysis.step_metrics import step_metrics
 from toolbox.design.bindings import declared_limits
@@ -218,7 +225,27 @@ def scenario_results(design: Design, result: SimulationResult) -> list[Requireme
                                          ok_run and value >= limit, "%", "min", note))
     if req.limit_excess_max_pct is not None:
         out.append(_limit_excess_result(design, result, req.limit_excess_max_pct, note))
+    if req.max_oscillation_per_s is not None:
+        out.append(_oscillation_result(design, result, req.max_oscillation_per_s, note))
     return out
+
+
+def _oscillation_result(design: Design, result: SimulationResult, limit: float, note: str
+                        ) -> RequirementResult:
+    """``scenario.max_oscillation_per_s``: the worst signal's swings per second; the detail and
+    ``info`` name the signal, its reversals, largest swing against its range, lock to lock."""
+    osc = run_oscillation(design, result)
+    worst = worst_oscillation(osc)
+    if worst is None or result.t.size < 2:  # a run without a step: nothing to judge
+        return RequirementResult("scenario.max_oscillation_per_s", math.nan, limit, False,
+                                 "1/s", "max", note or "the run has no step to judge")
+    name, o = worst
+    detail = o.describe(name, OSCILLATION_UNITS.get(name, "")) + (f"; {note}" if note else "")
+    passed = result.status.ok and math.isfinite(o.rate_per_s) and o.rate_per_s <= limit
+    info = {"worst_signal": name, **o.to_json(),
+            "signals": {k: v.to_json() for k, v in osc.items()}}
+    return RequirementResult("scenario.max_oscillation_per_s", o.rate_per_s, limit, passed,
+                             "1/s", "max", detail, info=info)
 
 
 def _limit_excess_result(design: Design, result: SimulationResult, limit: float, note: str
@@ -245,21 +272,26 @@ def final_target(ref: PointReference | LineReference | PathReference) -> tuple[f
 
 def warnings_need_run(design: Design) -> bool:
     """Whether ``run_warnings`` has anything to judge without a scenario requirement asking
-    for a run: a limit the design declares."""
+    for a run: a limit the design declares, or an outer loop (a position scenario) whose
+    oscillation no requirement asks about."""
     scen = design.requirements.scenario if design.requirements is not None else None
     ask_limits = scen is None or scen.limit_excess_max_pct is None
-    return ask_limits and bool(declared_limits(design))
+    ask_osc = scen is None or scen.max_oscillation_per_s is None
+    outer = isinstance(design.reference, POSITION_REFERENCES)
+    return (ask_limits and bool(declared_limits(design))) or (ask_osc and outer)
 
 
 def run_warnings(design: Design, result: SimulationResult | None) -> tuple[str, ...]:
     """One line when the design's run breaks a limit it declares by more than
-    ``WARN_EXCESS_PCT`` or its command chatter figure exceeds ``CHATTER_LIMIT``, for what no
-    requirement of the design asks about; () otherwise, and () without a run."""
+    ``WARN_EXCESS_PCT``, its command chatter figure exceeds ``CHATTER_LIMIT`` or its steering /
+    yaw rate / omega command oscillates above ``OSCILLATION_LIMIT``, for what no requirement of
+    the design asks about; () otherwise, and () without a run."""
     if result is None:
         return ()
     scen = design.requirements.scenario if design.requirements is not None else None
     ask_limits = scen is None or scen.limit_excess_max_pct is None
     ask_chatter = scen is None or scen.chatter_max_per_s is None
+    ask_osc = scen is None or scen.max_oscillation_per_s is None
     limits = declared_limits(design) if ask_limits else ()
     parts = []
     if limits:
@@ -274,6 +306,13 @@ def run_warnings(design: Design, result: SimulationResult | None) -> tuple[str, 
             parts.append(f"its commands chatter: {chatter:.3g} reversals/s > "
                          f"{CHATTER_LIMIT:g} (docs/mpc.md; requirements.scenario."
                          "chatter_max_per_s makes it a requirement)")
+    if ask_osc:
+        worst = worst_oscillation(run_oscillation(design, result))
+        if worst is not None and worst[1].rate_per_s > OSCILLATION_LIMIT:
+            name, o = worst
+            parts.append(f"oscillates (more than {OSCILLATION_LIMIT:g} swing/s): "
+                         f"{o.describe(name, OSCILLATION_UNITS.get(name, ''))} "
+                         "(requirements.scenario.max_oscillation_per_s makes it a requirement)")
     if not parts:
         return ()
     return (f"{design.path}: the {design.controller_label} run " + "; ".join(parts),)

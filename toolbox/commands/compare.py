@@ -1,10 +1,21 @@
-"""``toolbox compare DESIGN [--json FILE] [--plot PATH]``: polar+PID vs MPC side by side."""
+"""``toolbox compare DESIGN [--json FILE] [--plot PATH]``: polar+PID vs MPC side by side.
+
+Exit 0 when both controllers reach the target, 1 when one does not (one line on stderr per
+controller that misses: which, how far from the target at the end against ``--tolerance``, its
+final heading error, and the run's status), 2 on bad input. "Reaches" is ``run_metrics``'s
+definition: the true position ends within ``--tolerance`` of the scenario's final point (its
+``reach_time_s`` is finite), the run completed, and, with ``--heading-tolerance DEG``, the final
+heading is within it of the direction of the reference's last segment (off by default: the
+polar law does not regulate the final heading at a point target).
+"""
 
 from __future__ import annotations
 
 import argparse
 
-EXAMPLE = """example:
+EXAMPLE = """exit status: 0 both controllers reach the target, 1 one does not, 2 bad input.
+
+example:
   toolbox compare designs/compare/ackermann_polar.toml --json metrics.json --plot paths.png
   (writes paths.png and paths_time.png)
 """
@@ -21,6 +32,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "beside it, as <stem>_time<suffix>")
     parser.add_argument("--tolerance", type=float, default=0.01, metavar="M",
                         help="distance to the target counted as reached [m] (default 0.01)")
+    parser.add_argument("--heading-tolerance", type=float, default=None, metavar="DEG",
+                        help="also require the final heading within DEG of the direction of "
+                        "the reference's last segment (default: not judged)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
 
     if not (args.tolerance > 0 and math.isfinite(args.tolerance)):
         raise ToolboxError(f"--tolerance must be finite and > 0, got {args.tolerance!r}")
+    heading = args.heading_tolerance
+    if heading is not None and not (heading > 0 and math.isfinite(heading)):
+        raise ToolboxError(f"--heading-tolerance must be finite and > 0 [deg], got {heading!r}")
     plot = Path(args.plot) if args.plot else None
     time_plot = plot.with_name(f"{plot.stem}_time{plot.suffix}") if plot else None
     check_outputs([(args.json, "--json", ()), (plot, "--plot", PLOT_SUFFIXES),
@@ -56,4 +73,42 @@ def run(args: argparse.Namespace) -> int:
                     (time_plot, figure_writer(figures["time"], time_plot))]
     write_all(outputs)
     print(comparison.table())
-    return 0
+    misses = missed_targets(comparison, None if heading is None else math.radians(heading))
+    from toolbox.cli import say
+
+    for line in misses:
+        say(args, "target missed", line)
+    return 1 if misses else 0
+
+
+def missed_targets(comparison, heading_tolerance: float | None = None) -> list[str]:
+    """One line per controller of ``comparison`` (a ``workflows.compare.Comparison``) that does
+    not reach its target (module docstring); ``heading_tolerance`` [rad] or None."""
+    import math
+
+    out = []
+    for run, m in comparison.metrics.items():
+        status = comparison.results[run].status
+        err, psi = m["final_position_error_m"], m["final_heading_error_rad"]
+        far = not (math.isfinite(m["reach_time_s"]) and err <= comparison.tolerance)
+        turned = (heading_tolerance is not None
+                  and not (math.isfinite(psi) and abs(psi) <= heading_tolerance))
+        if not (far or turned or not status.ok):
+            continue
+        what = []
+        if far:
+            what.append(f"ends {err:.4g} m from the target, {err - comparison.tolerance:.3g} m "
+                        f"beyond the tolerance {comparison.tolerance:g} m")
+        else:
+            what.append(f"ends {err:.4g} m from the target (tolerance {comparison.tolerance:g} "
+                        "m)")
+        heading = f"final heading error {psi:.3g} rad ({math.degrees(psi):.3g} deg)"
+        if turned:
+            heading += (f", {math.degrees(abs(psi) - heading_tolerance):.3g} deg beyond the "
+                        f"tolerance {math.degrees(heading_tolerance):g} deg")
+        what.append(heading)
+        if not status.ok:
+            what.append(f"run {status.message}")
+        out.append(f"{comparison.design.path}: {run} does not reach the target: "
+                   + "; ".join(what))
+    return out

@@ -29,6 +29,9 @@ Layout (every key optional; see docs/requirements.md):
     odometry_error_m = 0.02            # differential drive: |true - odometry| position at the end
     chatter_max_per_s = 1.0            # the run's command chatter figure (toolbox.compare) [1/s]
     converged_min_pct = 95.0           # MPC runs: samples whose iterations converged [%]
+    max_oscillation_per_s = 0.5        # the outer loop: swings (>= 10 % of the range) per
+                                       # second of the steering / yaw rate / omega command,
+                                       # worst 2 s window (analysis/oscillation.py) [1/s]
     limit_excess_max_pct = 2.0         # the plant's worst excess over any limit the running
                                        # controller is bound by ([control.limits]; the MPC's
                                        # control.mpc.limits), in % of that limit, judged at
@@ -37,7 +40,9 @@ Layout (every key optional; see docs/requirements.md):
 
 Without ``limit_excess_max_pct`` (or ``chatter_max_per_s``), ``toolbox check`` still prints one
 warning line when the run breaks a declared limit by more than 2 % (or its chatter figure is
-above ``toolbox.compare.CHATTER_LIMIT``, 1 reversal per second).
+above ``toolbox.compare.CHATTER_LIMIT``, 1 reversal per second; or, without
+``max_oscillation_per_s``, its oscillation figure is above ``OSCILLATION_LIMIT``, 1 swing per
+second).
 """
 
 from __future__ import annotations
@@ -89,6 +94,7 @@ class ScenarioRequirement:
     chatter_max_per_s: float | None = None
     converged_min_pct: float | None = None
     limit_excess_max_pct: float | None = None
+    max_oscillation_per_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -175,6 +181,8 @@ def _scenario(t: Table, kind: str, scenario_kind: str | None) -> ScenarioRequire
         converged_min_pct=t.number("converged_min_pct", None, nonnegative=True,
                                    maximum=100.0),
         limit_excess_max_pct=t.number("limit_excess_max_pct", None, nonnegative=True),
+        max_oscillation_per_s=t.number("max_oscillation_per_s", None, nonnegative=True,
+                                       allow_inf=False),
     )
     if req.settling_band_pct >= 100:
         raise t.error("settling_band_pct", "must be below 100", req.settling_band_pct)
