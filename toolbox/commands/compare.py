@@ -90,7 +90,8 @@ def missed_targets(comparison, heading_tolerance: float | None = None) -> list[s
     for run, m in comparison.metrics.items():
         status = comparison.results[run].status
         err, psi = m["final_position_error_m"], m["final_heading_error_rad"]
-        far = not (math.isfinite(m["reach_time_s"]) and err <= comparison.tolerance)
+        # the final distance within the tolerance: reach_time_s is finite exactly then
+        far = not err <= comparison.tolerance  # nan: not reached
         turned = (heading_tolerance is not None
                   and not (math.isfinite(psi) and abs(psi) <= heading_tolerance))
         if not (far or turned or not status.ok):

@@ -6,6 +6,10 @@ The orchestration only: it builds the design's loops once, analyses them
 returns all of it in one ``DesignCheck``: the verdicts (``analysis.verdicts``) and the data
 they were judged on, so that the report draws from the same value and computes nothing again.
 
+The polar (outer) loop is linearised about its reference (``analysis.outer_loop``): its local
+poles are in ``outer`` and the JSON, and a locally unstable, oscillatory or too fast outer loop
+is a warning (not a failure: the scenario requirements judge what the robot does).
+
 Every loop always gets two implicit requirements: its implemented closed loop is stable (an
 unstable loop fails with its poles, it is not bad input), and its margins pass the self-check.
 """
@@ -18,6 +22,7 @@ from typing import TYPE_CHECKING
 
 from toolbox.analysis.loop_analysis import LoopAnalysis, analyse_loops, analysis_key
 from toolbox.analysis.loops import Loop, design_loops
+from toolbox.analysis.outer_loop import OuterLoop, analyse_outer_loop
 from toolbox.analysis.verdicts import (
     RequirementResult,
     loop_results,
@@ -50,6 +55,7 @@ class DesignCheck:
     systems: dict[str, Loop] | None = field(default=None, repr=False, compare=False)
     run: SimulationResult | None = field(default=None, repr=False, compare=False)
     sweep: SweepResult | None = field(default=None, repr=False, compare=False)
+    outer: OuterLoop | None = None  # the polar loop linearised (analysis/outer_loop.py)
 
     @property
     def passed(self) -> bool:
@@ -68,6 +74,7 @@ class DesignCheck:
             "loops": {name: la.to_json() for name, la in self.loops.items()},
             "requirements": [r.to_json() for r in self.requirements],
             "warnings": list(self.warnings),
+            "outer_loop": None if self.outer is None else self.outer.to_json(),
         }
 
 
@@ -88,7 +95,10 @@ def check_design(design: Design, result: SimulationResult | None = None, *,
         results.extend(scenario_results(design, result))
     if result is None and warnings_need_run(design):
         result = run_design(design, loops=loops)
+    outer = analyse_outer_loop(design, analyses)
     warnings = run_warnings(design, result)
+    if outer is not None and outer.findings:
+        warnings += (f"{design.path}: " + "; ".join(outer.findings),)
     sweep = None
     if design.robust is not None:  # [requirements.robust]: a sweep
         from toolbox.robust.gate import robust_results
@@ -97,7 +107,7 @@ def check_design(design: Design, result: SimulationResult | None = None, *,
         sweep = sweep_design(design, search_iterations=0)
         results.extend(robust_results(sweep))
     return DesignCheck(design.name, str(design.path), analyses, results, warnings,
-                       systems=loops, run=result, sweep=sweep)
+                       systems=loops, run=result, sweep=sweep, outer=outer)
 
 
 def check_run(design: Design, result: SimulationResult | None = None, *,

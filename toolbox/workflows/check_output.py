@@ -51,6 +51,10 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
                                   if la.margin_set(basis).stable else
                                   "common (both wheels together): UNSTABLE, no margins")
                         lines.append(f"  loop {name:11s} {basis:11s} {common}")
+            outer = getattr(check, "outer", None)
+            for mode in (outer.modes if outer is not None else ()):
+                lines.append(f"  outer loop about its {mode.reference}: poles "
+                             + ", ".join(_pole_text(p) for p in mode.poles) + " 1/s")
         lines.append(f"  {'requirement':{width}s} {'value':>12s} {'limit':>12s}  unit     pass")
         for r in check.requirements:
             if quiet and r.passed:
@@ -66,6 +70,13 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
     n_all = sum(len(c.requirements) for c in results)
     lines.append(f"{len(results)} design(s), {n_all} requirement(s), {n_fail} failed")
     return "\n".join(lines)
+
+
+def _pole_text(p: complex) -> str:
+    """A pole [1/s] with its damping ratio when complex."""
+    if abs(p.imag) <= 1e-12:
+        return f"{p.real:.4g}"
+    return f"{p.real:.4g}{p.imag:+.4g}j (damping {-p.real / abs(p):.3g})"
 
 
 def junit_xml(results: list[DesignCheck]) -> str:

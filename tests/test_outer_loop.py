@@ -1,0 +1,180 @@
+"""The outer loop's local poles (toolbox/analysis/outer_loop.py) against the eigenvalues of the
+numerically linearised closed loop: central finite differences of the project's own
+``PolarController.step`` (the code the simulator runs) composed with the kinematics (unicycle,
+kinematic bicycle), on random gains over orders of magnitude.
+
+Tolerance: central differences with step h have a truncation error O(h^2 |f'''|) and a
+rounding error O(eps / h); with h = 1e-5 of each coordinate's scale for the Jacobian and 1e-4
+of the loop's time scale for the time derivative inside it, both stay below 1e-6 of the
+largest pole, so the poles agree to 1e-5 of the largest (the modes are well separated or
+exactly triangular, so the eigenvalues are no more sensitive than the entries).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from toolbox.analysis.outer_loop import (
+    analyse_outer_loop,
+    car_point_poles,
+    point_poles,
+    polar_state_to_pose,
+    pose_to_polar_state,
+    tracking_poles,
+)
+from toolbox.controllers.polar import PolarController, PolarGains
+
+SAMPLES = int(os.environ.get("OUTER_LOOP_SAMPLES", "12"))  # random gain sets per test
+H = 1e-5
+
+
+def _command(gains: PolarGains, pose: np.ndarray, target) -> tuple[float, float]:
+    """The project's polar step, evaluated numerically (direction state: forward)."""
+    out, _, _, _ = PolarController(gains).step(ca.DM([1.0]), ca.DM(target), ca.DM(pose))
+    out = np.array(ca.DM(out)).ravel()
+    return float(out[0]), float(out[1])
+
+
+def _pose_rate(kind: str, gains: PolarGains, pose: np.ndarray, target, wheelbase: float
+               ) -> np.ndarray:
+    v, w = _command(gains, pose, target)
+    omega = w if kind == "diffdrive" else v * math.tan(w) / wheelbase
+    return np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), omega])
+
+
+def _jacobian(f, z0: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Central differences, step ``H * scale`` per coordinate (the scale over which each
+    coordinate changes the command: a distance, or 1 / k_alpha in angle)."""
+    n = z0.size
+    jac = np.zeros((n, n))
+    for i in range(n):
+        h = H * scale[i]
+        e = np.zeros(n)
+        e[i] = h
+        jac[:, i] = (f(z0 + e) - f(z0 - e)) / (2 * h)
+    return jac
+
+
+def _polar_rate(kind, gains, wheelbase):
+    """(rho, alpha, beta) -> its time derivative, through poses: the chain rule done by a
+    central difference along the pose's own rate (no formula of the module used), over a
+    time step 1e-4 of the loop's time scale 1 / max(k_rho, k_alpha)."""
+    h = 1e-4 / max(gains.kp_lin, gains.kp_ang)
+
+    def f(z):
+        pose = polar_state_to_pose(*z)
+        rate = _pose_rate(kind, gains, pose, (0.0, 0.0), wheelbase)
+        return (pose_to_polar_state(pose + h * rate) - pose_to_polar_state(pose - h * rate)) \
+            / (2 * h)
+    return f
+
+
+def _gains(rng, kind):
+    kr = 10 ** rng.uniform(-1.5, 1.5)
+    ka = kr * 10 ** rng.uniform(-1.0, 1.5)  # k_alpha below and above k_rho
+    wmax = 1e9 if kind == "diffdrive" else math.radians(89.0)
+    return PolarGains(kr, 1e9, ka, wmax, "fixed", steering_output=kind == "ackermann")
+
+
+def _sorted(p):
+    p = np.asarray(p, dtype=complex)
+    return p[np.lexsort((p.imag, p.real))]
+
+
+@pytest.mark.parametrize("seed", range(SAMPLES))
+def test_unicycle_at_its_target_against_finite_differences(seed):
+    """Differential drive at a fixed target: poles -k_rho, -(k_alpha - k_rho), 0."""
+    rng = np.random.default_rng(seed)
+    g = _gains(rng, "diffdrive")
+    # rho0 > 0 (the polar coordinates are singular at 0): the unicycle's alpha and beta rows
+    # do not depend on rho, and the rho row is -k_rho cos(alpha)
+    z0 = np.array([10 ** rng.uniform(-3, 0), 0.0, 0.0])
+    ang = 1.0 / max(1.0, g.kp_ang)
+    jac = _jacobian(_polar_rate("diffdrive", g, 1.0), z0, np.array([z0[0], ang, ang]))
+    expected = point_poles(g.kp_lin, g.kp_ang)
+    scale = max(abs(p) for p in expected)
+    np.testing.assert_allclose(_sorted(np.linalg.eigvals(jac)), _sorted(expected),
+                               atol=1e-5 * scale)
+    # Siegwart's stability condition on this law (k_beta = 0: neutral heading mode)
+    assert (max(p.real for p in expected if abs(p) > 1e-12) < 0) == (g.kp_ang > g.kp_lin)
+
+
+@pytest.mark.parametrize("seed", range(SAMPLES))
+def test_car_near_its_target_against_finite_differences(seed):
+    """Kinematic bicycle at distance rho0: poles -k_rho, k_rho (1 - k_alpha rho0 / L), 0; the
+    bearing pole changes sign at rho0 = L / k_alpha (checked on both sides)."""
+    rng = np.random.default_rng(1000 + seed)
+    g = _gains(rng, "ackermann")
+    wheelbase = 10 ** rng.uniform(-1, 0.7)
+    radius = wheelbase / g.kp_ang
+    for rho0 in (0.5 * radius, 0.98 * radius, 1.02 * radius, 3 * radius):
+        ang = 1.0 / max(1.0, g.kp_ang)
+        jac = _jacobian(_polar_rate("ackermann", g, wheelbase), np.array([rho0, 0.0, 0.0]),
+                        np.array([rho0, ang, ang]))
+        expected = car_point_poles(g.kp_lin, g.kp_ang, wheelbase, rho0)
+        scale = max(abs(p) for p in expected)
+        np.testing.assert_allclose(_sorted(np.linalg.eigvals(jac)), _sorted(expected),
+                                   atol=1e-5 * scale)
+        assert (max(np.linalg.eigvals(jac).real) > 1e-6 * scale) == (rho0 < radius)
+
+
+def _tracking_rate(kind, gains, v_ref, wheelbase):
+    """(lag s, lateral e, heading psi) relative to a point moving along +x at v_ref: the
+    robot at (x_r - s, e) heading psi, its rate from the project's controller."""
+    def f(z):
+        s, e, psi = z
+        pose = np.array([-s, e, psi])  # the reference point at the origin at this instant
+        rate = _pose_rate(kind, gains, pose, (0.0, 0.0), wheelbase)
+        return np.array([v_ref - rate[0], rate[1], rate[2]])
+    return f
+
+
+@pytest.mark.parametrize("kind", ["diffdrive", "ackermann"])
+@pytest.mark.parametrize("seed", range(SAMPLES))
+def test_trailing_a_moving_point_against_finite_differences(kind, seed):
+    """At the equilibrium s* = v_r / k_rho, e = psi = 0: -k_rho and the lateral pair."""
+    rng = np.random.default_rng(2000 + seed)
+    g = _gains(rng, kind)
+    v_ref = 10 ** rng.uniform(-1, 1)
+    wheelbase = 10 ** rng.uniform(-1, 0.7)
+    z0 = np.array([v_ref / g.kp_lin, 0.0, 0.0])
+    f = _tracking_rate(kind, g, v_ref, wheelbase)
+    np.testing.assert_allclose(f(z0), 0.0, atol=1e-9 * v_ref)  # it is an equilibrium
+    jac = _jacobian(f, z0, np.array([z0[0], z0[0], 1.0 / max(1.0, g.kp_ang)]))
+    expected = tracking_poles(kind, g.kp_lin, g.kp_ang, v_ref, wheelbase)
+    scale = max(abs(p) for p in expected)
+    np.testing.assert_allclose(_sorted(np.linalg.eigvals(jac)), _sorted(expected),
+                               atol=1e-5 * scale)
+
+
+def test_oscillatory_boundary_of_the_trailing_pair():
+    """Unicycle: the lateral pair is complex iff k_alpha < 4 k_rho (just inside / outside)."""
+    for ratio, complex_pair in ((3.99, True), (4.01, False)):
+        poles = tracking_poles("diffdrive", 1.0, ratio, 0.5)
+        assert any(abs(p.imag) > 0 for p in poles) == complex_pair
+
+
+def test_siegwart_condition_with_k_beta():
+    """The closed form in Siegwart's general form: stable iff k_rho > 0, k_beta < 0 and
+    k_alpha > k_rho (the classic conditions), checked just inside and outside each."""
+    def stable(kr, ka, kb):
+        return max(p.real for p in point_poles(kr, ka, kb)) < 0
+    assert stable(3.0, 8.0, -1.5)
+    assert not stable(3.0, 8.0, 1e-3)
+    assert not stable(3.0, 2.99, -1.5) and stable(3.0, 3.01, -1.5)
+
+
+def test_donkey_design_is_flagged_unstable_at_its_target():
+    from tests_helpers import ROOT
+
+    from toolbox.design import load_design
+
+    design = load_design(ROOT / "tests" / "data" / "donkey_polar.toml")
+    outer = analyse_outer_loop(design)
+    assert outer is not None and outer.modes[0].unstable
+    assert "0.13 m of the target" in outer.findings[0]  # L / k_alpha = 0.26 / 2
