@@ -178,3 +178,52 @@ def test_donkey_design_is_flagged_unstable_at_its_target():
     outer = analyse_outer_loop(design)
     assert outer is not None and outer.modes[0].unstable
     assert "0.13 m of the target" in outer.findings[0]  # L / k_alpha = 0.26 / 2
+
+
+def _analyses(w_v: float, w_omega: float):
+    """Stand-ins for ``analyse_loops``: only the inner crossovers [rad/s] are read."""
+    from types import SimpleNamespace
+
+    def la(w):
+        return SimpleNamespace(continuous=SimpleNamespace(gain_crossover_rad_s=w))
+    return {"v": la(w_v), "omega": la(w_omega)}
+
+
+def test_cascade_rule_at_its_boundary():
+    """Differential drive, point target, k_rho 1, k_alpha 3: poles -1, 0, -2; the bearing pole
+    is too fast iff 3 x 2 > the omega loop's crossover (just inside / just outside 6 rad/s)."""
+    import dataclasses
+
+    from tests_helpers import ROOT
+
+    from toolbox.design import load_design
+    from toolbox.sim.references import PointReference
+
+    design = load_design(ROOT / "designs" / "compare" / "diffdrive_point.toml")
+    design = dataclasses.replace(design, polar=dataclasses.replace(design.polar, kp_lin=1.0,
+                                                                    kp_ang=3.0))
+    assert isinstance(design.reference, PointReference)
+    ok = analyse_outer_loop(design, _analyses(100.0, 6.0 * (1 + 1e-9)))
+    assert ok.findings == () and _sorted(ok.modes[0].poles)[0] == pytest.approx(-2.0)
+    bad = analyse_outer_loop(design, _analyses(100.0, 6.0 * (1 - 1e-9)))
+    assert len(bad.findings) == 1 and "too fast for its inner loop" in bad.findings[0]
+    # and the rho pole against the v loop: 3 x 1 against 3 rad/s
+    assert analyse_outer_loop(design, _analyses(3.0 * (1 - 1e-9), 100.0)).findings
+    # k_alpha below k_rho: the bearing pole +0.5 is unstable
+    slow = dataclasses.replace(design, polar=dataclasses.replace(design.polar, kp_ang=0.5))
+    assert "locally unstable" in analyse_outer_loop(slow, _analyses(100, 100)).findings[0]
+
+
+def test_a_saturated_trailing_reference_has_no_linearisation():
+    import dataclasses
+
+    from tests_helpers import ROOT
+
+    from toolbox.design import load_design
+
+    design = load_design(ROOT / "designs" / "compare" / "diffdrive_path.toml")
+    fast = dataclasses.replace(design, polar=dataclasses.replace(
+        design.polar, v_max=0.5 * design.reference.profile.v_max))
+    outer = analyse_outer_loop(fast)
+    assert len(outer.modes) == 1 and "above the polar's v_max" in outer.undefined
+    assert len(analyse_outer_loop(design).modes) == 2 and analyse_outer_loop(design).undefined == ""

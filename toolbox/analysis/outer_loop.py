@@ -130,7 +130,7 @@ class OuterLoop:
     """The polar loop's local analysis for one design (module docstring)."""
 
     modes: tuple[OuterMode, ...] = ()
-    undefined: str = ""  # why there is no linearisation (empty when there is one)
+    undefined: str = ""  # why a reference has no linearisation (empty: every one has)
     findings: tuple[str, ...] = field(default=())
 
     def to_json(self) -> dict:
@@ -176,9 +176,13 @@ def analyse_outer_loop(design: Design, analyses: dict[str, LoopAnalysis] | None 
         modes.append(OuterMode("target", point_poles(kr, ka), (w_rho, w_alpha, w_alpha),
                                "the zero pole is the final heading, which the polar law does "
                                "not regulate (neutral)"))
+    undefined = ""
     if isinstance(ref, (LineReference, PathReference)):
         v_r = ref.profile.v_max
-        if v_r <= polar.v_max:
+        if v_r > polar.v_max:
+            undefined = (f"the reference cruises at {v_r:g} m/s, above the polar's v_max "
+                         f"{polar.v_max:g} m/s: the law saturates, no linearisation about it")
+        else:
             modes.append(OuterMode(
                 f"moving point at {v_r:g} m/s", tracking_poles(design.kind, kr, ka, v_r,
                                                                  wheelbase),
@@ -199,7 +203,7 @@ def analyse_outer_loop(design: Design, analyses: dict[str, LoopAnalysis] | None 
                             f"inner loop: pole {_poles_text((p,))} 1/s against the inner "
                             f"crossover {w:.4g} rad/s (wanted |pole| <= crossover / "
                             f"{SEPARATION:g})")
-    return OuterLoop(tuple(modes), "", tuple(findings))
+    return OuterLoop(tuple(modes), undefined, tuple(findings))
 
 
 def polar_state_to_pose(rho: float, alpha: float, beta: float,

@@ -55,6 +55,8 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
             for mode in (outer.modes if outer is not None else ()):
                 lines.append(f"  outer loop about its {mode.reference}: poles "
                              + ", ".join(_pole_text(p) for p in mode.poles) + " 1/s")
+            if outer is not None and outer.undefined:
+                lines.append(f"  outer loop: {outer.undefined}")
         lines.append(f"  {'requirement':{width}s} {'value':>12s} {'limit':>12s}  unit     pass")
         for r in check.requirements:
             if quiet and r.passed:
