@@ -47,6 +47,16 @@ def _pose_rate(kind: str, gains: PolarGains, pose: np.ndarray, target, wheelbase
     return np.array([v * math.cos(pose[2]), v * math.sin(pose[2]), omega])
 
 
+def _car_rate_function(gains: PolarGains, wheelbase: float) -> ca.Function:
+    """The same composition (project's controller, bicycle kinematics, target at the origin)
+    as one CasADi function, for the integrator's thousands of calls."""
+    pose = ca.SX.sym("pose", 3)
+    out, _, _, _ = PolarController(gains).step(ca.DM([1.0]), ca.DM([0.0, 0.0]), pose)
+    v, delta = out[0], out[1]
+    return ca.Function("rate", [pose], [ca.vertcat(v * ca.cos(pose[2]), v * ca.sin(pose[2]),
+                                                   v * ca.tan(delta) / wheelbase)])
+
+
 def _jacobian(f, z0: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """Central differences, step ``H * scale`` per coordinate (the scale over which each
     coordinate changes the command: a distance, or 1 / k_alpha in angle)."""
@@ -227,3 +237,43 @@ def test_a_saturated_trailing_reference_has_no_linearisation():
     outer = analyse_outer_loop(fast)
     assert len(outer.modes) == 1 and "above the polar's v_max" in outer.undefined
     assert len(analyse_outer_loop(design).modes) == 2 and analyse_outer_loop(design).undefined == ""
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_car_lateral_offset_freezes_near_the_target(seed):
+    """The car's polar law integrated by SciPy (the project's controller, the bicycle
+    kinematics): the lateral offset d = rho sin(alpha) follows d0 exp(-k_alpha (rho0 - rho) /
+    L) (the linearisation's closed form with rho as the independent variable), so it stops
+    shrinking as rho -> 0 while the bearing error d / rho grows: the target is not
+    asymptotically stable. Tolerance 1e-3 relative: the neglected terms are O(alpha^2) with
+    alpha <= 1e-2 here, and the integrator runs at rtol 1e-10."""
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(3000 + seed)
+    g = _gains(rng, "ackermann")
+    wheelbase = 10 ** rng.uniform(-1, 0.5)
+    rho0 = wheelbase / g.kp_ang * rng.uniform(0.5, 3.0)
+    rho_end = rho0 / 100
+
+    fun = _car_rate_function(g, wheelbase)
+    probe = np.array([-rho0, 0.01, 0.02])  # the same numbers as the step-by-step composition
+    np.testing.assert_allclose(np.array(fun(probe)).ravel(),
+                               _pose_rate("ackermann", g, probe, (0.0, 0.0), wheelbase),
+                               rtol=1e-14, atol=1e-300)
+
+    def rate(_t, pose):
+        return np.array(fun(pose)).ravel()
+
+    def close(_t, pose):
+        return math.hypot(pose[0], pose[1]) - rho_end
+    close.terminal = True
+    pose0 = np.array([-rho0, 0.0, 1e-4 * math.exp(-g.kp_ang * rho0 / wheelbase)])
+    sol = solve_ivp(rate, (0.0, 100.0 / g.kp_lin), pose0, rtol=1e-10, atol=1e-14 * rho0,
+                    events=close)
+    assert sol.status == 1  # it came within rho_end
+    rho_a, alpha_a, _ = pose_to_polar_state(pose0)
+    rho_b, alpha_b, _ = pose_to_polar_state(sol.y[:, -1])
+    d0, d1 = rho_a * math.sin(alpha_a), rho_b * math.sin(alpha_b)
+    assert abs(alpha_b) < 1e-2
+    assert d1 == pytest.approx(d0 * math.exp(-g.kp_ang * (rho_a - rho_b) / wheelbase), rel=1e-3)
+    assert abs(alpha_b) > 10 * abs(alpha_a) * math.exp(-g.kp_ang * rho0 / wheelbase)
