@@ -97,8 +97,8 @@ def test_a_bad_limit_is_a_one_line_error(tmp_path, capsys):
 
 def test_compare_exits_1_naming_the_controller_that_misses(capsys):
     assert main(["compare", str(CAR)]) == 1
-    err = [x for x in capsys.readouterr().err.splitlines() if "target missed" in x]
-    mpc = next(x for x in err if ": mpc does not reach" in x)
+    out = [x for x in capsys.readouterr().out.splitlines() if x.startswith("target missed: ")]
+    mpc = next(x for x in out if ": mpc does not reach" in x)
     metres = float(mpc.split(" ends ")[1].split(" m ")[0])
     assert metres > 0.1 and "tolerance 0.01 m" in mpc and "heading" in mpc
 
@@ -110,7 +110,7 @@ def test_compare_exits_0_when_both_reach(tmp_path, capsys):
     path = tmp_path / "ahead.toml"
     path.write_text(text)
     assert main(["compare", str(path)]) == 0
-    assert "target missed" not in capsys.readouterr().err
+    assert "target missed" not in capsys.readouterr().out
 
 
 def _comparison(err_pid: float, err_mpc: float, psi: float = 0.1, ok: bool = True):

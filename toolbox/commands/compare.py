@@ -1,7 +1,7 @@
 """``toolbox compare DESIGN [--json FILE] [--plot PATH]``: polar+PID vs MPC side by side.
 
-Exit 0 when both controllers reach the target, 1 when one does not (one line on stderr per
-controller that misses: which, how far from the target at the end against ``--tolerance``, its
+Exit 0 when both controllers reach the target, 1 when one does not (one line per controller
+that misses, after the table: which, how far from the target at the end against ``--tolerance``, its
 final heading error, and the run's status), 2 on bad input. "Reaches" is ``run_metrics``'s
 definition: the true position ends within ``--tolerance`` of the scenario's final point (its
 ``reach_time_s`` is finite), the run completed, and, with ``--heading-tolerance DEG``, the final
@@ -74,10 +74,8 @@ def run(args: argparse.Namespace) -> int:
     write_all(outputs)
     print(comparison.table())
     misses = missed_targets(comparison, None if heading is None else math.radians(heading))
-    from toolbox.cli import say
-
-    for line in misses:
-        say(args, "target missed", line)
+    for line in misses:  # the verdict, on stdout with the table (as check prints its own)
+        print(f"target missed: {line}")
     return 1 if misses else 0
 
 
