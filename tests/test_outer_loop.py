@@ -187,7 +187,10 @@ def test_donkey_design_is_flagged_unstable_at_its_target():
     design = load_design(ROOT / "tests" / "data" / "donkey_polar.toml")
     outer = analyse_outer_loop(design)
     assert outer is not None and outer.modes[0].unstable
-    assert "0.13 m of the target" in outer.findings[0]  # L / k_alpha = 0.26 / 2
+    assert "0.04333 m of the target" in outer.findings[0]  # L / k_alpha = 0.26 / 6
+    # g = dt v_max k_alpha / L = 0.05 x 2 x 6 / 0.26: the pole 1 - g outside the unit circle
+    sampled = next(m for m in outer.modes if "sampled" in m.reference)
+    assert sampled.poles[0] == pytest.approx(1 - 0.05 * 2 * 6 / 0.26) and sampled.unstable
 
 
 def _analyses(w_v: float, w_omega: float):
@@ -235,8 +238,11 @@ def test_a_saturated_trailing_reference_has_no_linearisation():
     fast = dataclasses.replace(design, polar=dataclasses.replace(
         design.polar, v_max=0.5 * design.reference.profile.v_max))
     outer = analyse_outer_loop(fast)
-    assert len(outer.modes) == 1 and "above the polar's v_max" in outer.undefined
-    assert len(analyse_outer_loop(design).modes) == 2 and analyse_outer_loop(design).undefined == ""
+    assert not any("moving point" in m.reference for m in outer.modes)
+    assert "above the polar's v_max" in outer.undefined
+    outer = analyse_outer_loop(design)
+    assert sum("moving point" in m.reference for m in outer.modes) == 1
+    assert outer.undefined == ""
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -277,3 +283,61 @@ def test_car_lateral_offset_freezes_near_the_target(seed):
     assert abs(alpha_b) < 1e-2
     assert d1 == pytest.approx(d0 * math.exp(-g.kp_ang * (rho_a - rho_b) / wheelbase), rel=1e-3)
     assert abs(alpha_b) > 10 * abs(alpha_a) * math.exp(-g.kp_ang * rho0 / wheelbase)
+
+
+@pytest.mark.parametrize("delay", [0, 1])
+@pytest.mark.parametrize("seed", range(SAMPLES))
+def test_sampled_heading_loop_against_the_stepped_map(seed, delay):
+    """The car far from its target (rho = 1e7 L: the geometric term dt v / rho is 1e-7 of the
+    steering term), the command held over dt and applied ``delay`` steps late: the Jacobian of
+    one step of the project's controller and the exact heading update theta += dt v tan(delta)
+    / L (central differences) has the eigenvalues of z^d (z - 1) + g, g = dt v k_alpha / L."""
+    from toolbox.analysis.outer_loop import sampled_heading_poles
+
+    rng = np.random.default_rng(4000 + seed)
+    g_want = rng.uniform(0.1, 3.0)
+    wheelbase, dt, v = 10 ** rng.uniform(-1, 0.5), 10 ** rng.uniform(-3, -1), 1.0
+    gains = PolarGains(1e9, v, g_want * wheelbase / (dt * v), math.radians(89.0), "fixed",
+                       steering_output=True)
+    rho = 1e7 * wheelbase
+    target = (rho, 0.0)
+
+    def step(z):  # z = (theta, steering commands pending, oldest first)
+        theta, pending = z[0], list(z[1:])
+        v_cmd, delta = _command(gains, np.array([0.0, 0.0, theta]), target)
+        assert v_cmd == pytest.approx(v)  # the speed saturated at v_max
+        applied = pending[0] if pending else delta
+        pending = [*pending[1:], delta] if pending else []
+        return np.array([theta + dt * v * math.tan(applied) / wheelbase, *pending])
+
+    z0 = np.zeros(1 + delay)
+    jac = _jacobian(step, z0, np.full(1 + delay, 1.0 / gains.kp_ang))
+    expected = sampled_heading_poles(g_want, delay)
+    np.testing.assert_allclose(_sorted(np.linalg.eigvals(jac)), _sorted(expected),
+                               atol=1e-5 * max(1.0, g_want))
+
+
+@pytest.mark.parametrize("g, lock_to_lock", [(1.9, False), (2.1, True)])
+def test_sampled_heading_boundary_in_the_simulator(g, lock_to_lock):
+    """The Donkey Car design (20 Hz, no delay) with k_alpha set for g = dt v_max k_alpha / L
+    5 % below and above 2: the simulator's steering swings lock to lock exactly when the
+    sampled mode is unstable. (The speed overshoots v_max by 7 % for a moment, so at 1.9 the
+    gain briefly touches 2; the swings stay below half the range there, measured 40 %.)"""
+    import dataclasses
+
+    from tests_helpers import ROOT
+
+    from toolbox.analysis.outer_loop import heading_gain
+    from toolbox.analysis.run_metrics import run_oscillation
+    from toolbox.design import load_design
+    from toolbox.workflows.run import run_design
+
+    d0 = load_design(ROOT / "tests" / "data" / "donkey_polar.toml")
+    ka = g * d0.robot.nominal.wheelbase / (d0.simulation.dt * d0.polar.v_max)
+    design = dataclasses.replace(d0, polar=dataclasses.replace(d0.polar, kp_ang=ka))
+    assert heading_gain(design) == pytest.approx(g)
+    mode = next(m for m in analyse_outer_loop(design).modes if "sampled" in m.reference)
+    assert mode.oscillatory and mode.unstable == lock_to_lock
+    osc = run_oscillation(design, run_design(design))["steering"]
+    assert (osc.lock_to_lock >= 5) == lock_to_lock
+    assert (osc.max_swing_pct >= 80.0) == lock_to_lock

@@ -1,7 +1,7 @@
 """The outer loop judged by `toolbox check` and `toolbox compare` (issue 21).
 
 - A Donkey Car-like design (tests/data/donkey_polar.toml: Ackermann, L 0.26 m, r 0.055 m,
-  2.7 kg, 25 deg, a polar task) steers lock to lock: `check` warns without a requirement, and
+  2.7 kg, 25 deg, 20 Hz, a polar task) steers lock to lock: `check` warns without a requirement, and
   ``max_oscillation_per_s`` fails it, with the JSON and JUnit rows; the value is confirmed by
   an independent count on the run (sign changes between the two lock regions), and the verdict
   flips just inside / just outside the measured value.
@@ -63,18 +63,19 @@ def test_check_warns_then_the_key_fails_it(tmp_path, capsys):
     assert main(["check", str(DONKEY), "--quiet", "--jobs", "1"]) == 0
     err = capsys.readouterr().err
     line = next(x for x in err.splitlines() if "oscillates" in x)
-    assert "steering" in line and "lock to lock" in line and "max_oscillation_per_s" in line
-    assert "locally unstable" in err and "0.13 m of the target" in err
+    assert "lock to lock" in line and "max_oscillation_per_s" in line
+    assert "way to the target (sampled) is locally unstable" in err and "g = 2.308" in err
     assert main(["check", _with_requirement(tmp_path, 1.0), "--jobs", "1", "--junit",
                  str(junit), "--json", str(out)]) == 1
     capsys.readouterr()
     row = next(r for r in json.loads(out.read_text())["designs"][0]["requirements"]
                if r["name"] == "scenario.max_oscillation_per_s")
     assert not row["passed"] and row["value"] > 1.0 and row["unit"] == "1/s"
-    assert row["info"]["worst_signal"] == "steering" and row["info"]["lock_to_lock"] >= 8
+    assert row["info"]["worst_signal"] in ("steering", "omega")
+    assert row["info"]["signals"]["steering"]["lock_to_lock"] >= 8
     case = next(c for c in ET.parse(junit).getroot().iter("testcase")
                 if c.get("name") == "scenario.max_oscillation_per_s")
-    assert "steering" in case.find("failure").get("message")
+    assert "lock to lock" in case.find("failure").get("message")
     # the warning is not repeated once a requirement asks
     doc = json.loads(out.read_text())["designs"][0]
     assert not any("oscillates" in w for w in doc["warnings"])
@@ -137,3 +138,21 @@ def test_missed_targets_at_the_boundary():
     assert len(lines) == 2 and all("beyond the tolerance" in x for x in lines)
     lines = missed_targets(_comparison(0.0, 0.0, ok=False))
     assert len(lines) == 2 and "run diverged" in lines[0]
+
+
+def test_a_slow_oscillation_the_chatter_figure_does_not_see(tmp_path, capsys):
+    """The Donkey Car with one period's compute delay and k_alpha 2 (g = 0.77: the sampled
+    pair 0.5 +- 0.72j, |z| = 0.88, a swing every 3 to 4 samples): the chatter figure, which
+    counts reversals within two samples, stays below 1 /s, and the oscillation key fails."""
+    text = DONKEY.read_text().replace("kp_ang = 6.0", "kp_ang = 2.0").replace(
+        "[control.speed]", '[control]\ncompute_delay = "period"\n\n[control.speed]')
+    path = tmp_path / "donkey_delay.toml"
+    path.write_text(text + "\n[requirements.scenario]\nchatter_max_per_s = 1.0\n"
+                    "max_oscillation_per_s = 1.0\n")
+    out = tmp_path / "c.json"
+    assert main(["check", str(path), "--quiet", "--jobs", "1", "--json", str(out)]) == 1
+    capsys.readouterr()
+    rows = {r["name"]: r for r in json.loads(out.read_text())["designs"][0]["requirements"]}
+    assert rows["scenario.chatter_max_per_s"]["passed"]
+    assert not rows["scenario.max_oscillation_per_s"]["passed"]
+    assert rows["scenario.max_oscillation_per_s"]["value"] >= 2.0

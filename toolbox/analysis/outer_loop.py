@@ -33,6 +33,17 @@ The robot trails at rho* = v_r / k_rho; along track the lag obeys s' = -k_rho s;
 (e' = v_r psi, psi' = omega with alpha = -psi - e / rho*): oscillatory when k_alpha < 4 k_rho,
 respectively v_r k_alpha < 4 k_rho L.
 
+**The heading loop on its way, as sampled** (``point`` and ``path``, far from the target:
+rho >> L / k_alpha). The simulator holds each command over its step dt and, with
+``control.compute_delay``, applies it d steps late, so the bearing error obeys
+alpha_{k+1} = alpha_k - g alpha_{k-d} with the loop gain per step g = dt v k_alpha / L (car, at
+the polar's top speed v_max, the steering a direct command) or g = dt k_alpha (differential
+drive, the omega loop taken as ideal): poles the roots of z^d (z - 1) + g. Without delay the
+pole 1 - g is oscillatory beyond g = 1 (a sign change at every step) and unstable beyond
+g = 2, where the steering swings lock to lock at the loop's rate; with one period's delay the
+pair is complex beyond g = 1/4 and unstable beyond g = 1. The continuous forms above do not
+see this: it is the mechanism of the Donkey Car's lock-to-lock steering at 20 Hz.
+
 Verdicts (``OuterLoop.findings``): unstable (a pole with Re > 0), oscillatory (a complex pair
 damped below ``DAMPING_MIN``), or too fast for its inner loop: an outer pole faster than
 ``1 / SEPARATION`` of the crossover of the inner speed loop it commands (the ``speed`` loop;
@@ -87,6 +98,24 @@ def tracking_poles(kind: str, k_rho: float, k_alpha: float, v_ref: float,
     return (complex(-k_rho), (-b + root) / 2, (-b - root) / 2)
 
 
+def sampled_heading_poles(gain: float, delay_steps: int = 0) -> tuple[complex, ...]:
+    """Poles (z) of alpha_{k+1} = alpha_k - g alpha_{k-d}: the roots of z^d (z - 1) + g
+    (module docstring); ``gain`` g = dt v k_alpha / L (car) or dt k_alpha."""
+    coeffs = np.zeros(delay_steps + 2)
+    coeffs[0], coeffs[1], coeffs[-1] = 1.0, -1.0, gain
+    if delay_steps == 0:
+        coeffs = np.array([1.0, gain - 1.0])
+    return tuple(complex(z) for z in np.roots(coeffs))
+
+
+def heading_gain(design: Design) -> float:
+    """The sampled heading loop's gain per step g (module docstring)."""
+    polar, dt = design.polar, design.simulation.dt
+    if design.kind == "ackermann":
+        return dt * polar.v_max * polar.kp_ang / design.robot.nominal.wheelbase
+    return dt * polar.kp_ang
+
+
 def damping(p: complex) -> float:
     """Damping ratio of a continuous pole (-Re / |p|; 1 for p = 0)."""
     return 1.0 if abs(p) < NEUTRAL else -p.real / abs(p)
@@ -97,28 +126,39 @@ class OuterMode:
     """The linearisation about one reference: its poles [1/s] and what they mean."""
 
     reference: str                   # "target" or "moving point at v_r"
-    poles: tuple[complex, ...]
+    poles: tuple[complex, ...]       # s [1/s], or z where ``dt`` is set
     inner_crossover_rad_s: tuple[float, ...]  # per pole: the inner loop it commands [rad/s]
     note: str = ""
+    dt: float = 0.0                  # > 0: the poles are z of a loop sampled at dt [s]
+
+    @property
+    def s_poles(self) -> tuple[complex, ...]:
+        """The poles as s [1/s] (ln(z) / dt for a sampled mode; z = 0 left out)."""
+        if self.dt <= 0:
+            return self.poles
+        return tuple(cmath.log(z) / self.dt for z in self.poles if abs(z) > 0)
 
     @property
     def unstable(self) -> bool:
+        if self.dt > 0:
+            return any(abs(z) > 1 + NEUTRAL for z in self.poles)
         return any(p.real > NEUTRAL for p in self.poles)
 
     @property
     def oscillatory(self) -> bool:
-        return any(abs(p.imag) > NEUTRAL and damping(p) < DAMPING_MIN for p in self.poles)
+        return any(abs(p.imag) > NEUTRAL and damping(p) < DAMPING_MIN for p in self.s_poles)
 
     @property
     def too_fast(self) -> list[tuple[complex, float]]:
         """(pole, inner crossover) where the pole is faster than crossover / SEPARATION."""
         return [(p, w) for p, w in zip(self.poles, self.inner_crossover_rad_s, strict=True)
-                if math.isfinite(w) and abs(p) * SEPARATION > w]
+                if math.isfinite(w) and abs(p) * SEPARATION > w and self.dt <= 0]
 
     def to_json(self) -> dict:
         return {"reference": self.reference,
                 "poles": [[p.real, p.imag] for p in self.poles],
-                "damping": [damping(p) for p in self.poles],
+                "plane": "z" if self.dt > 0 else "s",
+                "damping": [damping(p) for p in self.s_poles],
                 "inner_crossover_rad_s": [w if math.isfinite(w) else None
                                           for w in self.inner_crossover_rad_s],
                 "unstable": self.unstable, "oscillatory": self.oscillatory,
@@ -176,6 +216,15 @@ def analyse_outer_loop(design: Design, analyses: dict[str, LoopAnalysis] | None 
         modes.append(OuterMode("target", point_poles(kr, ka), (w_rho, w_alpha, w_alpha),
                                "the zero pole is the final heading, which the polar law does "
                                "not regulate (neutral)"))
+    if isinstance(ref, (PointReference, PathReference)):
+        g, d = heading_gain(design), design.delay_steps
+        note = (f"loop gain per step g = {g:.4g}" + (f" at v_max {polar.v_max:g} m/s" if car
+                                                       else "") + f", delay {d} step(s)")
+        if d <= 1:  # the closed-form thresholds (module docstring)
+            note += (f": oscillatory beyond {1.0 if d == 0 else 0.25:g}, unstable beyond "
+                     f"{2.0 if d == 0 else 1.0:g}")
+        modes.append(OuterMode("way to the target (sampled)", sampled_heading_poles(g, d),
+                               (math.nan,) * (d + 1), note, dt=design.simulation.dt))
     undefined = ""
     if isinstance(ref, (LineReference, PathReference)):
         v_r = ref.profile.v_max
@@ -190,14 +239,15 @@ def analyse_outer_loop(design: Design, analyses: dict[str, LoopAnalysis] | None 
                 "straight segment (not defined across a corner switch or on the ramps)"))
     findings = []
     for m in modes:
+        unit = "(z)" if m.dt > 0 else "1/s"
         if m.unstable:
             findings.append(f"the outer loop about its {m.reference} is locally unstable "
-                            f"(poles {_poles_text(m.poles)} 1/s; {m.note})")
+                            f"(poles {_poles_text(m.poles)} {unit}; {m.note})")
         elif m.oscillatory:
-            zeta = min(damping(p) for p in m.poles)
+            zeta = min(damping(p) for p in m.s_poles)
             findings.append(f"the outer loop about its {m.reference} is locally oscillatory "
-                            f"(poles {_poles_text(m.poles)} 1/s, damping {zeta:.3g} < "
-                            f"{DAMPING_MIN:g})")
+                            f"(poles {_poles_text(m.poles)} {unit}, damping {zeta:.3g} < "
+                            f"{DAMPING_MIN:g}; {m.note})")
         for p, w in m.too_fast:
             findings.append(f"the outer loop about its {m.reference} is too fast for its "
                             f"inner loop: pole {_poles_text((p,))} 1/s against the inner "

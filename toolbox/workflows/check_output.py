@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cmath
 import json
 import math
 from pathlib import Path
@@ -53,8 +54,10 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
                         lines.append(f"  loop {name:11s} {basis:11s} {common}")
             outer = getattr(check, "outer", None)
             for mode in (outer.modes if outer is not None else ()):
+                unit = f"(z, dt {mode.dt:g} s)" if mode.dt > 0 else "1/s"
                 lines.append(f"  outer loop about its {mode.reference}: poles "
-                             + ", ".join(_pole_text(p) for p in mode.poles) + " 1/s")
+                             + ", ".join(_pole_text(p, mode.dt) for p in mode.poles)
+                             + f" {unit}")
             if outer is not None and outer.undefined:
                 lines.append(f"  outer loop: {outer.undefined}")
         lines.append(f"  {'requirement':{width}s} {'value':>12s} {'limit':>12s}  unit     pass")
@@ -74,11 +77,12 @@ def format_table(results: list[DesignCheck], quiet: bool = False) -> str:
     return "\n".join(lines)
 
 
-def _pole_text(p: complex) -> str:
-    """A pole [1/s] with its damping ratio when complex."""
+def _pole_text(p: complex, dt: float = 0.0) -> str:
+    """A pole (s [1/s], or z for dt > 0) with its damping ratio when complex."""
     if abs(p.imag) <= 1e-12:
         return f"{p.real:.4g}"
-    return f"{p.real:.4g}{p.imag:+.4g}j (damping {-p.real / abs(p):.3g})"
+    s = cmath.log(p) / dt if dt > 0 else p
+    return f"{p.real:.4g}{p.imag:+.4g}j (damping {-s.real / abs(s):.3g})"
 
 
 def junit_xml(results: list[DesignCheck]) -> str:
