@@ -106,8 +106,10 @@ def test_compare_exits_1_naming_the_controller_that_misses(capsys):
 
 def test_compare_exits_0_when_both_reach(tmp_path, capsys):
     text = CAR.read_text().replace("target = [-1.0, -0.5]", "target = [8.0, 0.0]")
-    text = text.replace("kp_lin = 0.5", "kp_lin = 1.0")
-    assert "8.0, 0.0" in text
+    # 14 s: the polar's approach (rate k_rho = 1/s) ends about 1 mm off, well inside 1 cm
+    text = text.replace("kp_lin = 0.5", "kp_lin = 1.0").replace("duration = 12.0",
+                                                                "duration = 14.0")
+    assert "8.0, 0.0" in text and "duration = 14.0" in text
     path = tmp_path / "ahead.toml"
     path.write_text(text)
     assert main(["compare", str(path)]) == 0
