@@ -303,7 +303,7 @@ def run_warnings(design: Design, result: SimulationResult | None) -> tuple[str, 
     if ask_chatter:
         chatter = run_smoothness(design, result)["chatter_per_s"]
         if math.isfinite(chatter) and chatter > CHATTER_LIMIT:
-            parts.append(f"its commands chatter: {chatter:.3g} reversals/s > "
+            parts.append(f"chatters: {chatter:.3g} command reversals/s > "
                          f"{CHATTER_LIMIT:g} (docs/mpc.md; requirements.scenario."
                          "chatter_max_per_s makes it a requirement)")
     if ask_osc:
