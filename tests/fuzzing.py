@@ -390,7 +390,7 @@ LINE = re.compile(r"^toolbox (simulate|check|compare|design|report): "
 FOREIGN = re.compile(r"CasADi|casadi|Ipopt|IPOPT|EXIT:|WARNING|Warning:|Traceback|"
                      r"RuntimeWarning|hpipm|HPIPM|daqp|DAQP|^Function \w+ \(0x")
 # simulate exits 1 for a run that diverged or went non-finite: its summary must say so
-EXPECTED_CODES = {"simulate": (0, 1, 2), "check": (0, 1, 2), "compare": (0, 2)}
+EXPECTED_CODES = {"simulate": (0, 1, 2), "check": (0, 1, 2), "compare": (0, 1, 2)}
 STOPPED = re.compile(r"^\s*status\s+(diverged|non_finite)\s*$", re.M)
 
 

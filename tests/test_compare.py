@@ -168,8 +168,10 @@ def test_cli_writes_json_and_two_plots(tmp_path, capsys):
 
     design = ROOT / "designs" / "compare" / "ackermann_target_behind.toml"
     out_json, out_png = tmp_path / "c.json", tmp_path / "c.png"
-    assert main(["compare", str(design), "--json", str(out_json), "--plot", str(out_png)]) == 0
+    # exit 1: the seed polar loop never reaches a target behind the car (the design's point)
+    assert main(["compare", str(design), "--json", str(out_json), "--plot", str(out_png)]) == 1
     printed = capsys.readouterr().out
+    assert "polar_pid does not reach the target" in printed
     assert "solve_time_median_ms" in printed
     assert json.loads(out_json.read_text())["design"] == "compare_ackermann_target_behind"
     assert out_png.stat().st_size > 0 and (tmp_path / "c_time.png").stat().st_size > 0

@@ -50,7 +50,8 @@ def test_long_run_regression_heavy_jackal_compare(tmp_path, capsys):
     """The long fuzz run's one crash: the Jackal preset with 100x its mass, 20 s: the MPC's
     local 2x2 loop has an open-loop integrator, the disk margin's grid reached 1.5e-16 rad/s,
     and inverting I + L there raised LinAlgError (exit 3). Now exit 0 and a finite 2x2 disk
-    margin equal to the 30 s run's."""
+    margin equal to the 30 s run's. Exit 1: at 100x the mass neither controller reaches the
+    target in 20 s, and compare says so."""
     import json
     import re
 
@@ -64,7 +65,7 @@ def test_long_run_regression_heavy_jackal_compare(tmp_path, capsys):
     path = tmp_path / "jackal_heavy.toml"
     path.write_text(text)
     out = tmp_path / "c.json"
-    assert main(["compare", str(path), "--json", str(out)]) == 0
-    capsys.readouterr()
+    assert main(["compare", str(path), "--json", str(out)]) == 1
+    assert "does not reach the target" in capsys.readouterr().out
     disk = json.loads(out.read_text())["local_margins"]["mpc"]["both (2x2 disk margin)"]
     assert 0 < disk["disk_margin"] < 2
