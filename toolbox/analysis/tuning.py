@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -177,6 +178,8 @@ def design_root_locus(design: Design, loop_name: str, zeta: float, wn: float,
         else:  # poles at z = 0 (pure delays) map to s = -inf: leave them out
             nonzero = poles[np.abs(poles) > 1e-12].astype(complex)
             s_poles = np.log(nonzero) / dt
+        if s_poles.size == 0:  # every pole at z = 0 (a deadbeat loop): no finite s to read
+            return {"zeta": math.nan, "wn": math.nan, "pole": complex(math.nan, math.nan)}
         found = [s_poles[int(np.argmin(np.abs(s_poles - g)))] for g in goal_poles]
         if len(found) == 1:
             p = found[0]
@@ -326,30 +329,120 @@ def predicted_step(design: Design, loop_name: str, gains: PIDGains, basis: str, 
 
 
 def design_step_goals(design: Design, loop_name: str, overshoot_pct: float, settling_s: float,
-                      basis: str = "continuous") -> TuningResult:
-    """PI gains whose linear step on ``basis`` has at most ``overshoot_pct`` [%] overshoot and
-    settles (2 %) within ``settling_s`` [s]: root-locus pole placement, starting from the
-    second-order formulas and moving the goal pair until the predicted step meets both goals
-    (damping by bisection for the overshoot, wn scaled for the settling time). The result's
-    ``achieved`` holds the predicted step; ``goals_met`` says whether both goals hold."""
+                      basis: str = "continuous", on: str = "scenario") -> TuningResult:
+    """PI gains whose step has at most ``overshoot_pct`` [%] overshoot and settles within
+    ``settling_s`` [s]: root-locus pole placement, starting from the second-order formulas and
+    moving the goal pair until the step meets both goals (damping by bisection for the
+    overshoot, wn scaled for the settling time).
+
+    Which step (``on``): ``"scenario"`` (default) judges a speed scenario's own run as
+    ``toolbox check`` does, with the judge's one function (``scenario_step``: the true speed,
+    worst channel, the design's settling band); the linear loop step is searched first as a
+    cheap start. ``"loop"``, and any position scenario (no step requirement applies there):
+    the loop's linear unit step on ``basis``. ``achieved`` holds the linear step
+    (``step_*``) and, when judged on the scenario, the judged numbers (``scenario_*``);
+    ``step_goals_met`` says whether the goals hold on the step they were judged on."""
+    if on not in ("scenario", "loop"):
+        raise GoalError(f"step goals are judged on 'scenario' or 'loop', got {on!r}")
     zeta0, wn0 = goals_from_time(overshoot_pct, settling_s)
     horizon = 6.0 * settling_s
 
-    def trial(zeta: float, wn: float) -> tuple[TuningResult, float, float] | None:
-        try:
-            res = design_root_locus(design, loop_name, zeta, wn, basis)
-        except GoalError:
-            return None
-        os_, ts = predicted_step(design, loop_name, res.gains, basis, horizon)
-        return res, os_, ts
+    def linear(res: TuningResult) -> tuple[float, float]:
+        return predicted_step(design, loop_name, res.gains, basis, horizon)
 
-    zeta, wn = zeta0, wn0
+    res, os_, ts = _step_search(design, loop_name, basis, overshoot_pct, settling_s,
+                                zeta0, wn0, linear)
+    achieved = {**res.achieved, "step_overshoot_pct": os_, "step_settling_s": ts}
+    if on == "scenario" and speed_scenario(design):
+        judged: dict[tuple[float, float], dict] = {}
+
+        def scenario(r: TuningResult) -> tuple[float, float]:
+            m = scenario_step(design, written_gains(r.gains))
+            judged[(r.goals["zeta"], r.goals["wn"])] = m
+            return m["overshoot_pct"], m["settling_time_s"]
+
+        res, _, _ = _step_search(design, loop_name, basis, overshoot_pct, settling_s,
+                                 res.goals["zeta"], res.goals["wn"], scenario)
+        m = judged[(res.goals["zeta"], res.goals["wn"])]
+        os_lin, ts_lin = linear(res)
+        # the gains as they are written to the file (design_io: 6 significant digits), so
+        # that what is judged here is what ``toolbox check`` judges on the written design
+        res = replace(res, gains=written_gains(res.gains))
+        achieved = {**res.achieved, "step_overshoot_pct": os_lin, "step_settling_s": ts_lin,
+                    "scenario_overshoot_pct": m["overshoot_pct"],
+                    "scenario_settling_s": m["settling_time_s"],
+                    "scenario_steady_state_error": m["steady_state_error"]}
+    goals = {"overshoot_pct": overshoot_pct, "settling_s": settling_s,
+             "zeta": res.goals["zeta"], "wn": res.goals["wn"]}
+    return replace(res, goals=goals, achieved=achieved, method="rootlocus")
+
+
+WRITTEN_DIGITS = 6  # significant digits of a gain in a design file (analysis/design_io.py)
+
+
+def written_gains(gains: PIDGains) -> PIDGains:
+    """``gains`` rounded as ``toolbox design --write`` stores them (rounding is idempotent)."""
+    return replace(gains, kp=float(f"{gains.kp:.{WRITTEN_DIGITS}g}"),
+                   ki=float(f"{gains.ki:.{WRITTEN_DIGITS}g}"))
+
+
+def speed_scenario(design: Design) -> bool:
+    """Whether the design's scenario is a speed step (the scenario step requirements apply)."""
+    from toolbox.sim.references import (
+        BodySpeedReference,
+        CarSpeedReference,
+        WheelSpeedReference,
+    )
+
+    return isinstance(design.reference, (WheelSpeedReference, BodySpeedReference,
+                                         CarSpeedReference))
+
+
+def scenario_step(design: Design, gains: PIDGains) -> dict:
+    """The step characteristics of the design's own run with the speed PI ``gains``, as the
+    requirement judge computes them (``step_metrics.step_metrics`` on the true speed, the
+    design's ``settling_band_pct``); overshoot and settling inf for a run that stopped early
+    (the judge fails every scenario requirement of such a run)."""
+    from toolbox.analysis.step_metrics import step_metrics
+    from toolbox.sim.simulator import simulate
+
+    key = "speed_pid" if design.kind == "ackermann" else "wheel_pid"
+    trial = replace(design, **{key: gains})
+    scen = design.requirements.scenario if design.requirements is not None else None
+    band = scen.settling_band_pct if scen is not None else 2.0
+    result = simulate(trial.closed_loop(), design.simulation.duration)
+    m = step_metrics(result, trial, band)
+    if not result.status.ok:
+        m = {**m, "overshoot_pct": math.inf, "settling_time_s": math.inf}
+    return {**m, "band_pct": band}
+
+
+def _step_search(design: Design, loop_name: str, basis: str, overshoot_pct: float,
+                 settling_s: float, zeta: float, wn: float,
+                 step: Callable[[TuningResult], tuple[float, float]]
+                 ) -> tuple[TuningResult, float, float]:
+    """The goal pair (from ``zeta``, ``wn``) whose ``step`` (overshoot [%], settling [s])
+    meets both goals, or the best found; (result, overshoot, settling)."""
+    seen: dict[tuple[float, float], tuple[TuningResult, float, float] | None] = {}
+
+    def trial(z: float, w: float) -> tuple[TuningResult, float, float] | None:
+        if (z, w) not in seen:  # each pair is placed and judged once
+            try:
+                res = design_root_locus(design, loop_name, z, w, basis)
+            except GoalError:
+                seen[(z, w)] = None
+            else:
+                seen[(z, w)] = (res, *step(res))
+        return seen[(z, w)]
+
+    zeta0, wn0 = zeta, wn
+    wn_top = max(wn0, 0.99 * math.pi / design.simulation.dt)
     best = trial(zeta, wn)
     for z in (1.05, 1.5, 2.0, 4.0, STEP_ZETA_MAX):  # e.g. a pair slower than the open loop
         if best is not None:
             break
         zeta, best = z, trial(z, wn)
-    if best is None:  # no pair at this wn: report the formulas' goal as design_root_locus does
+    if best is None:  # no pair at this wn: report the starting goal as design_root_locus does
         design_root_locus(design, loop_name, zeta0, wn0, basis)
 
     def score(t: tuple[TuningResult, float, float]) -> float:
@@ -383,17 +476,21 @@ def design_step_goals(design: Design, loop_name: str, overshoot_pct: float, sett
         ts = current[2] if current is not None else math.nan
         if not math.isfinite(ts) or ts <= settling_s:
             break
-        wn *= min(ts / settling_s, 4.0)  # settling scales about as 1 / wn
-    res, os_, ts = best
-    achieved = {**res.achieved, "step_overshoot_pct": os_, "step_settling_s": ts}
-    goals = {"overshoot_pct": overshoot_pct, "settling_s": settling_s,
-             "zeta": res.goals["zeta"], "wn": res.goals["wn"]}
-    return replace(res, goals=goals, achieved=achieved, method="rootlocus")
+        if wn >= wn_top:
+            break
+        # settling scales about as 1 / wn; a goal wn at or beyond the Nyquist frequency is
+        # not a goal (a real pair there maps to z ~ 0: every such pair gives the same gains)
+        wn = min(wn * min(ts / settling_s, 4.0), wn_top)
+    return best
 
 
 def step_goals_met(res: TuningResult) -> bool:
-    """Whether a ``design_step_goals`` result meets its overshoot and settling goals."""
-    os_, ts = res.achieved.get("step_overshoot_pct"), res.achieved.get("step_settling_s")
+    """Whether a ``design_step_goals`` result meets its overshoot and settling goals on the
+    step they were judged on (the scenario run where it was judged, else the linear step)."""
+    a = res.achieved
+    judged = "scenario_overshoot_pct" in a
+    os_ = a.get("scenario_overshoot_pct" if judged else "step_overshoot_pct")
+    ts = a.get("scenario_settling_s" if judged else "step_settling_s")
     if os_ is None or ts is None:
         return True
     return os_ <= res.goals["overshoot_pct"] + 1e-9 and math.isfinite(ts) and \

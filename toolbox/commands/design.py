@@ -71,6 +71,9 @@ def run(args: argparse.Namespace) -> int:
     except GoalError as exc:  # the goal is the user's: say which design it was asked of
         raise GoalError(f"{design.path}: {exc}") from None
     print(describe(design, result))
+    line = judged_line(result.achieved, _band(design))
+    if line is not None:
+        print(line)
     if args.plot is not None:
         from toolbox.analysis import plots
         from toolbox.analysis.loops import loop_of as get_loop
@@ -91,6 +94,12 @@ def run(args: argparse.Namespace) -> int:
         write_gains(design.path, design, result, command, output=Path(args.output))
         print(f"design written to {args.output}")
     return 0
+
+
+def _band(design) -> float:
+    """The settling band [%] the design's scenario requirements use (default 2)."""
+    scen = design.requirements.scenario if design.requirements is not None else None
+    return scen.settling_band_pct if scen is not None else 2.0
 
 
 def _design(args: argparse.Namespace, design):
@@ -126,15 +135,17 @@ def _design(args: argparse.Namespace, design):
                                        args.basis)
             if not step_goals_met(result):
                 a = result.achieved
-                settle = f"{a['step_settling_s']:.4g} s" if math.isfinite(
-                    a["step_settling_s"]) else "not settled"
+                os_, ts = step_judged(a)
+                settle = f"{ts:.4g} s" if math.isfinite(ts) else "not settled"
+                on = ("the scenario's run (true speed, as `toolbox check` judges it)"
+                      if "scenario_overshoot_pct" in a else "the loop's linear step")
                 raise GoalError(
                     f"overshoot {args.overshoot:g} % and settling "
                     f"{args.settling:g} s on loop {args.loop!r} ({args.basis}) cannot both be "
                     f"met by pole placement with a PI: the best found (zeta "
                     f"{result.goals['zeta']:.4g}, wn {result.goals['wn']:.4g} rad/s, kp = "
-                    f"{result.gains.kp:.4g}, ki = {result.gains.ki:.4g}) predicts overshoot "
-                    f"{a['step_overshoot_pct']:.3g} % and settling {settle}; nothing written")
+                    f"{result.gains.kp:.4g}, ki = {result.gains.ki:.4g}) gives overshoot "
+                    f"{os_:.4g} % and settling {settle} on {on}; nothing written")
         else:
             raise GoalError("root locus goals: give --zeta and --wn, or --overshoot and "
                             "--settling")
@@ -143,6 +154,26 @@ def _design(args: argparse.Namespace, design):
             raise GoalError("bode goals: give --crossover (rad/s) and --phase-margin (deg)")
         result = design_bode(design, args.loop, args.crossover, args.phase_margin, args.basis)
     return result
+
+
+def step_judged(achieved: dict) -> tuple[float, float]:
+    """(overshoot [%], settling [s]) of a step-goal design on the step it was judged on: the
+    scenario's run where there is one (``tuning.design_step_goals``), else the linear step."""
+    if "scenario_overshoot_pct" in achieved:
+        return achieved["scenario_overshoot_pct"], achieved["scenario_settling_s"]
+    return achieved["step_overshoot_pct"], achieved["step_settling_s"]
+
+
+def judged_line(achieved: dict, band_pct: float) -> str | None:
+    """The printed line of a step-goal design judged on the scenario's run, or None."""
+    if "scenario_overshoot_pct" not in achieved:
+        return None
+    ts = achieved["scenario_settling_s"]
+    settle = f"{ts:.6g} s" if ts == ts and ts != float("inf") else "not settled"
+    return (f"  scenario run (true speed, worst channel, as `toolbox check` judges "
+            f"max_overshoot_pct and settling_time_s): overshoot "
+            f"{achieved['scenario_overshoot_pct']:.6g} %, {band_pct:g} % settling {settle}, "
+            f"final error {achieved['scenario_steady_state_error']:.3g}")
 
 
 def _command_words(args: argparse.Namespace) -> list[str]:
