@@ -32,6 +32,7 @@ import numpy as np
 
 from toolbox.analysis.loops import Loop, StateSpaceData, loop_of
 from toolbox.analysis.margins import MarginSet, margins
+from toolbox.analysis.stability import unstable_of
 from toolbox.controllers.pid import PIDGains
 from toolbox.errors import SolverError, ToolboxError
 
@@ -148,28 +149,8 @@ def design_root_locus(design: Design, loop_name: str, zeta: float, wn: float,
     """PI gains placing a closed-loop pair at damping ``zeta`` and natural frequency ``wn``:
     a complex pair for 0 < zeta < 1, two real poles -wn (zeta -+ sqrt(zeta^2 - 1)) for
     zeta > 1 (a double pole, zeta = 1, is not fixed by the two conditions)."""
-    if not (zeta > 0 and math.isfinite(zeta)) or zeta == 1:
-        raise GoalError(f"damping ratio must be > 0 and not 1 (0 < zeta < 1: a complex pair; "
-                        f"zeta > 1: two real poles; 1 is a double pole), got {zeta!r}")
-    if not (wn > 0 and math.isfinite(wn)):
-        raise GoalError(f"natural frequency must be > 0 rad/s, got {wn!r}")
+    gains, goal_poles = _root_locus_gains(design, loop_name, zeta, wn, basis)
     dt = design.simulation.dt
-    start = _start(design)
-    if zeta < 1:
-        s_goal = complex(-zeta * wn, wn * math.sqrt(1 - zeta * zeta))
-        if s_goal.imag * dt >= math.pi:  # on either basis: the loop as implemented aliases it
-            raise GoalError(f"the goal pole's frequency {s_goal.imag:g} rad/s (wn {wn:g} "
-                            f"rad/s, zeta {zeta:g}) is beyond the Nyquist frequency "
-                            f"{math.pi / dt:.4g} rad/s of dt = {dt:g} s")
-        point = s_goal if basis == "continuous" else cmath.exp(s_goal * dt)
-        gains = _solve(design, loop_name, basis, point, -1.0 + 0j, start)
-        goal_poles = [s_goal]
-    else:
-        root = wn * math.sqrt(zeta * zeta - 1)
-        goal_poles = [complex(-zeta * wn + root), complex(-zeta * wn - root)]
-        points = [p if basis == "continuous" else cmath.exp(p * dt) for p in goal_poles]
-        gains = _solve_real_pair(design, loop_name, basis, points, start)
-    _check_gains(gains, f"poles at zeta = {zeta:g}, wn = {wn:g} rad/s on loop {loop_name!r}")
     goals = {"zeta": zeta, "wn": wn}
 
     def achieved(ss, poles, mc, mi):
@@ -193,6 +174,42 @@ def design_root_locus(design: Design, loop_name: str, zeta: float, wn: float,
     res = _result(design, loop_name, "rootlocus", basis, gains, goals, achieved)
     _stable_or_error(res, basis, f"poles at zeta = {zeta:g}, wn = {wn:g} rad/s")
     return res
+
+
+def _root_locus_gains(design: Design, loop_name: str, zeta: float, wn: float, basis: str
+                      ) -> tuple[PIDGains, list[complex]]:
+    """(PI gains, goal poles in s) of ``design_root_locus``, before its margins and stability
+    (``GoalError`` for a goal out of range or gains that would have to be negative)."""
+    if not (zeta > 0 and math.isfinite(zeta)) or zeta == 1:
+        raise GoalError(f"damping ratio must be > 0 and not 1 (0 < zeta < 1: a complex pair; "
+                        f"zeta > 1: two real poles; 1 is a double pole), got {zeta!r}")
+    if not (wn > 0 and math.isfinite(wn)):
+        raise GoalError(f"natural frequency must be > 0 rad/s, got {wn!r}")
+    dt = design.simulation.dt
+    start = _start(design)
+    if zeta < 1:
+        s_goal = complex(-zeta * wn, wn * math.sqrt(1 - zeta * zeta))
+        if s_goal.imag * dt >= math.pi:  # on either basis: the loop as implemented aliases it
+            raise GoalError(f"the goal pole's frequency {s_goal.imag:g} rad/s (wn {wn:g} "
+                            f"rad/s, zeta {zeta:g}) is beyond the Nyquist frequency "
+                            f"{math.pi / dt:.4g} rad/s of dt = {dt:g} s")
+        point = s_goal if basis == "continuous" else cmath.exp(s_goal * dt)
+        gains = _solve(design, loop_name, basis, point, -1.0 + 0j, start)
+        goal_poles = [s_goal]
+    else:
+        root = wn * math.sqrt(zeta * zeta - 1)
+        goal_poles = [complex(-zeta * wn + root), complex(-zeta * wn - root)]
+        points = [p if basis == "continuous" else cmath.exp(p * dt) for p in goal_poles]
+        gains = _solve_real_pair(design, loop_name, basis, points, start)
+    _check_gains(gains, f"poles at zeta = {zeta:g}, wn = {wn:g} rad/s on loop {loop_name!r}")
+    return gains, goal_poles
+
+
+def _stable_on_both_bases(design: Design, loop_name: str, gains: PIDGains) -> bool:
+    """What ``_stable_or_error`` asks, from the closed-loop poles alone (no margins)."""
+    loop = loop_of(design, loop_name, gains)
+    return all(unstable_of(ss.closed_loop_a(), ss.is_discrete).size == 0
+               for ss in (loop.continuous_ss, loop.implemented_ss))
 
 
 def _solve_real_pair(design: Design, loop_name: str, basis: str, points: list[complex],
@@ -307,11 +324,16 @@ def linear_step(ss: StateSpaceData, horizon_s: float, points: int = 4000
     big = np.zeros((n + 1, n + 1))
     big[:n, :n], big[:n, n:] = a * h, b * h
     phi = expm(big)  # [[e^{Ah}, int e^{As} ds B], [0, 1]]: exact for a step held constant
-    x = np.zeros(n)
-    y = np.empty(points + 1)
-    for k in range(points + 1):
-        y[k] = float((c @ x + d @ np.ones(1))[0])
-        x = phi[:n, :n] @ x + phi[:n, n]
+    ad, bd = phi[:n, :n], phi[:n, n]
+    block = 64  # x_{k+m} = ad^m x_k + x_m (x_0 = 0): m steps of every row at once
+    xs = np.zeros((points + 1 + block, n))
+    for k in range(1, block):
+        xs[k] = ad @ xs[k - 1] + bd
+    xs[block] = ad @ xs[block - 1] + bd
+    jump, shift = np.linalg.matrix_power(ad, block), xs[block].copy()
+    for k in range(block, points + 1, block):
+        xs[k:k + block] = xs[k - block:k] @ jump.T + shift
+    y = xs[:points + 1] @ c[0] + float(d.sum())
     return np.arange(points + 1) * h, y
 
 
@@ -337,43 +359,35 @@ def design_step_goals(design: Design, loop_name: str, overshoot_pct: float, sett
 
     Which step (``on``): ``"scenario"`` (default) judges a speed scenario's own run as
     ``toolbox check`` does, with the judge's one function (``scenario_step``: the true speed,
-    worst channel, the design's settling band); the linear loop step is searched first as a
-    cheap start. ``"loop"``, and any position scenario (no step requirement applies there):
-    the loop's linear unit step on ``basis``. ``achieved`` holds the linear step
-    (``step_*``) and, when judged on the scenario, the judged numbers (``scenario_*``);
-    ``step_goals_met`` says whether the goals hold on the step they were judged on."""
+    worst channel, the design's settling band), the linear loop step searched first as a cheap
+    start; ``"loop"``, and any position scenario (no step requirement applies there): the
+    loop's linear unit step on ``basis``. ``achieved`` holds the linear step (``step_*``) and,
+    when judged on the scenario, the judged numbers (``scenario_*``, for the gains as they are
+    written: ``written_gains``); ``step_goals_met`` says whether the goals hold on the step
+    they were judged on."""
     if on not in ("scenario", "loop"):
         raise GoalError(f"step goals are judged on 'scenario' or 'loop', got {on!r}")
     zeta0, wn0 = goals_from_time(overshoot_pct, settling_s)
     horizon = 6.0 * settling_s
 
-    def linear(res: TuningResult) -> tuple[float, float]:
-        return predicted_step(design, loop_name, res.gains, basis, horizon)
+    def linear(gains: PIDGains) -> dict:
+        os_, ts = predicted_step(design, loop_name, gains, basis, horizon)
+        return {"overshoot_pct": os_, "settling_time_s": ts}
 
-    res, os_, ts = _step_search(design, loop_name, basis, overshoot_pct, settling_s,
-                                zeta0, wn0, linear)
-    achieved = {**res.achieved, "step_overshoot_pct": os_, "step_settling_s": ts}
+    search = StepSearch(design, loop_name, basis, overshoot_pct, settling_s)
+    zeta, wn, judged = search.run(zeta0, wn0, linear)
     if on == "scenario" and speed_scenario(design):
-        judged: dict[tuple[float, float], dict] = {}
-
-        def scenario(r: TuningResult) -> tuple[float, float]:
-            m = scenario_step(design, written_gains(r.gains))
-            judged[(r.goals["zeta"], r.goals["wn"])] = m
-            return m["overshoot_pct"], m["settling_time_s"]
-
-        res, _, _ = _step_search(design, loop_name, basis, overshoot_pct, settling_s,
-                                 res.goals["zeta"], res.goals["wn"], scenario)
-        m = judged[(res.goals["zeta"], res.goals["wn"])]
-        os_lin, ts_lin = linear(res)
-        # the gains as they are written to the file (design_io: 6 significant digits), so
-        # that what is judged here is what ``toolbox check`` judges on the written design
+        zeta, wn, judged = search.run(zeta, wn, lambda g: scenario_step(design, g))
+    res = design_root_locus(design, loop_name, zeta, wn, basis)
+    lin = linear(res.gains)
+    achieved = {**res.achieved, "step_overshoot_pct": lin["overshoot_pct"],
+                "step_settling_s": lin["settling_time_s"]}
+    if "band_pct" in judged:  # judged on the scenario's run, for the gains as written
         res = replace(res, gains=written_gains(res.gains))
-        achieved = {**res.achieved, "step_overshoot_pct": os_lin, "step_settling_s": ts_lin,
-                    "scenario_overshoot_pct": m["overshoot_pct"],
-                    "scenario_settling_s": m["settling_time_s"],
-                    "scenario_steady_state_error": m["steady_state_error"]}
-    goals = {"overshoot_pct": overshoot_pct, "settling_s": settling_s,
-             "zeta": res.goals["zeta"], "wn": res.goals["wn"]}
+        achieved.update({"scenario_overshoot_pct": judged["overshoot_pct"],
+                         "scenario_settling_s": judged["settling_time_s"],
+                         "scenario_steady_state_error": judged["steady_state_error"]})
+    goals = {"overshoot_pct": overshoot_pct, "settling_s": settling_s, "zeta": zeta, "wn": wn}
     return replace(res, goals=goals, achieved=achieved, method="rootlocus")
 
 
@@ -399,15 +413,16 @@ def speed_scenario(design: Design) -> bool:
 
 
 def scenario_step(design: Design, gains: PIDGains) -> dict:
-    """The step characteristics of the design's own run with the speed PI ``gains``, as the
-    requirement judge computes them (``step_metrics.step_metrics`` on the true speed, the
-    design's ``settling_band_pct``); overshoot and settling inf for a run that stopped early
-    (the judge fails every scenario requirement of such a run)."""
+    """The step characteristics of the design's own run with the speed PI ``gains`` as they
+    are written (``written_gains``), as the requirement judge computes them
+    (``step_metrics.step_metrics`` of the run on the true speed, with the design's
+    ``settling_band_pct``, in ``band_pct``); overshoot and settling inf for a run that stopped
+    early (the judge fails every scenario requirement of such a run)."""
     from toolbox.analysis.step_metrics import step_metrics
     from toolbox.sim.simulator import simulate
 
     key = "speed_pid" if design.kind == "ackermann" else "wheel_pid"
-    trial = replace(design, **{key: gains})
+    trial = replace(design, **{key: written_gains(gains)})
     scen = design.requirements.scenario if design.requirements is not None else None
     band = scen.settling_band_pct if scen is not None else 2.0
     result = simulate(trial.closed_loop(), design.simulation.duration)
@@ -417,71 +432,97 @@ def scenario_step(design: Design, gains: PIDGains) -> dict:
     return {**m, "band_pct": band}
 
 
-def _step_search(design: Design, loop_name: str, basis: str, overshoot_pct: float,
-                 settling_s: float, zeta: float, wn: float,
-                 step: Callable[[TuningResult], tuple[float, float]]
-                 ) -> tuple[TuningResult, float, float]:
-    """The goal pair (from ``zeta``, ``wn``) whose ``step`` (overshoot [%], settling [s])
-    meets both goals, or the best found; (result, overshoot, settling)."""
-    seen: dict[tuple[float, float], tuple[TuningResult, float, float] | None] = {}
+class StepSearch:
+    """The goal pair (zeta, wn) whose step meets an overshoot [%] and a settling [s] goal, for
+    one design, loop and basis; each pair is placed once (``_root_locus_gains``, kept only when
+    the closed loop is stable on both bases) and judged once per judge."""
 
-    def trial(z: float, w: float) -> tuple[TuningResult, float, float] | None:
-        if (z, w) not in seen:  # each pair is placed and judged once
+    def __init__(self, design: Design, loop_name: str, basis: str, overshoot_pct: float,
+                 settling_s: float) -> None:
+        self.design, self.loop, self.basis = design, loop_name, basis
+        self.overshoot, self.settling = overshoot_pct, settling_s
+        self._gains: dict[tuple[float, float], PIDGains | None] = {}
+
+    def gains(self, zeta: float, wn: float) -> PIDGains | None:
+        key = (zeta, wn)
+        if key not in self._gains:
             try:
-                res = design_root_locus(design, loop_name, z, w, basis)
-            except GoalError:
-                seen[(z, w)] = None
-            else:
-                seen[(z, w)] = (res, *step(res))
-        return seen[(z, w)]
+                g, _ = _root_locus_gains(self.design, self.loop, zeta, wn, self.basis)
+                ok = _stable_on_both_bases(self.design, self.loop, g)
+            except (GoalError, SolverError):  # this pair cannot be placed: try others
+                g, ok = None, False
+            self._gains[key] = g if ok else None
+        return self._gains[key]
 
-    zeta0, wn0 = zeta, wn
-    wn_top = max(wn0, 0.99 * math.pi / design.simulation.dt)
-    best = trial(zeta, wn)
-    for z in (1.05, 1.5, 2.0, 4.0, STEP_ZETA_MAX):  # e.g. a pair slower than the open loop
-        if best is not None:
-            break
-        zeta, best = z, trial(z, wn)
-    if best is None:  # no pair at this wn: report the starting goal as design_root_locus does
-        design_root_locus(design, loop_name, zeta0, wn0, basis)
+    def run(self, zeta: float, wn: float, step: Callable[[PIDGains], dict]
+            ) -> tuple[float, float, dict]:
+        """(zeta, wn, step characteristics) of the pair found from (``zeta``, ``wn``) that
+        meets both goals, or of the best found; ``step(gains)`` judges a pair (a dict with
+        ``overshoot_pct`` and ``settling_time_s``). A start that cannot be placed at all is
+        the error ``design_root_locus`` gives for it."""
+        seen: dict[tuple[float, float], tuple[float, float, dict] | None] = {}
 
-    def score(t: tuple[TuningResult, float, float]) -> float:
-        _, os_, ts = t
-        miss_os = max(0.0, os_ - overshoot_pct) / overshoot_pct
-        miss_ts = max(0.0, ts - settling_s) / settling_s if math.isfinite(ts) else math.inf
-        return max(miss_os, miss_ts)
+        def trial(z: float, w: float) -> tuple[float, float, dict] | None:
+            if (z, w) not in seen:
+                g = self.gains(z, w)
+                seen[(z, w)] = None if g is None else (z, w, step(g))
+            return seen[(z, w)]
 
-    for _ in range(STEP_REFINE_ROUNDS):
-        if score(best) == 0.0:
-            break
-        current = trial(zeta, wn)
-        if current is None:
-            break
-        if current[1] > overshoot_pct:  # more damping at this wn: bisect on zeta
-            lo, hi = zeta, STEP_ZETA_MAX
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                if abs(mid - 1.0) < 1e-6:  # a double pole is not placed: step past it
-                    mid = 1.0 + 1e-6
-                t = trial(mid, wn)
-                if t is not None and t[1] <= overshoot_pct:
-                    hi, current = mid, t
-                else:
-                    lo = mid
-                if hi - lo < 1e-4:
-                    break
-            zeta = hi
-        if current is not None and score(current) < score(best):
-            best = current
-        ts = current[2] if current is not None else math.nan
-        if not math.isfinite(ts) or ts <= settling_s:
-            break
-        if wn >= wn_top:
-            break
-        # settling scales about as 1 / wn; a goal wn at or beyond the Nyquist frequency is
-        # not a goal (a real pair there maps to z ~ 0: every such pair gives the same gains)
-        wn = min(wn * min(ts / settling_s, 4.0), wn_top)
-    return best
+        zeta0, wn0 = zeta, wn
+        wn_top = max(wn0, 0.99 * math.pi / self.design.simulation.dt)
+        best = trial(zeta, wn)
+        for z in (1.05, 1.5, 2.0, 4.0, STEP_ZETA_MAX):  # e.g. a pair slower than the open loop
+            if best is not None:
+                break
+            zeta, best = z, trial(z, wn)
+        if best is None:  # no pair at this wn: the starting goal's own error
+            design_root_locus(self.design, self.loop, zeta0, wn0, self.basis)
+            raise GoalError(f"no stable PI places a pair at wn = {wn0:g} rad/s on loop "
+                            f"{self.loop!r} ({self.basis})")
+
+        def os_of(t: tuple[float, float, dict]) -> float:
+            return t[2]["overshoot_pct"]
+
+        def ts_of(t: tuple[float, float, dict]) -> float:
+            return t[2]["settling_time_s"]
+
+        def score(t: tuple[float, float, dict]) -> float:
+            miss_os = max(0.0, os_of(t) - self.overshoot) / self.overshoot
+            ts = ts_of(t)
+            miss_ts = max(0.0, ts - self.settling) / self.settling if math.isfinite(ts) \
+                else math.inf
+            return max(miss_os, miss_ts)
+
+        for _ in range(STEP_REFINE_ROUNDS):
+            if score(best) == 0.0:
+                break
+            current = trial(zeta, wn)
+            if current is None:
+                break
+            if os_of(current) > self.overshoot:  # more damping at this wn: bisect on zeta
+                lo, hi = zeta, STEP_ZETA_MAX
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    if abs(mid - 1.0) < 1e-6:  # a double pole is not placed: step past it
+                        mid = 1.0 + 1e-6
+                    t = trial(mid, wn)
+                    if t is not None and os_of(t) <= self.overshoot:
+                        hi, current = mid, t
+                    else:
+                        lo = mid
+                    if hi - lo < 1e-4:
+                        break
+                zeta = hi
+            if current is not None and score(current) < score(best):
+                best = current
+            ts = ts_of(current) if current is not None else math.nan
+            if not math.isfinite(ts) or ts <= self.settling or wn >= wn_top:
+                break
+            # settling scales about as 1 / wn; a goal wn at or beyond the Nyquist frequency
+            # is not a goal (a real pair there maps to z ~ 0: every such pair gives the same
+            # gains)
+            wn = min(wn * min(ts / self.settling, 4.0), wn_top)
+        return best
 
 
 def step_goals_met(res: TuningResult) -> bool:
