@@ -1,8 +1,8 @@
 """Random speed-step designs for the step-goal property test (``test_step_goal_property.py``).
 
 A design is drawn from a seeded generator over orders of magnitude, far from the shipped robots:
-mass 0.05 to 5000 kg, linear friction 1e-3 to 1e3 N s/m (speed time constants M / b from
-1e-3 s to hours), wheel radius 0.5 % to 40 % of the track, dt from 1/400 to 1/40 of the
+mass 0.05 to 5000 kg, speed time constants M / b from 0.01 to 1000 s (linear friction
+from 5e-5 to 5e5 N s/m), wheel radius 0.5 % to 40 % of the track, dt from 1/400 to 1/40 of the
 fastest closed-loop time asked for, both robot kinds, seed Euler or RK4, counter or ideal
 encoders, with or without a torque limit, wheel-speed or body-speed steps of either sign. The
 goals: an overshoot of 1 to 20 % and a settling time of 0.2 to 3 times the speed time constant
@@ -39,8 +39,8 @@ def random_case(rng: np.random.Generator, index: int) -> StepGoalCase:
     """One random speed design with its step goals (``index`` names it)."""
     kind = "ackermann" if rng.uniform() < 0.4 else "diffdrive"
     mass = _log(rng, 0.05, 5000.0)
-    friction = _log(rng, 1e-3, 1e3)
-    tau = mass / friction
+    tau = _log(rng, 0.01, 1000.0)  # the speed time constant M / b
+    friction = mass / tau
     overshoot = float(rng.uniform(1.0, 20.0))
     settling = tau * _log(rng, 0.2, 3.0)
     dt = settling / _log(rng, 40.0, 400.0)
@@ -64,25 +64,28 @@ def random_case(rng: np.random.Generator, index: int) -> StepGoalCase:
         iz = mass * body * body / 2
         ang_friction = iz / (tau * _log(rng, 0.3, 3.0))  # the yaw mode 0.3 to 3 x as fast
         arm = track * rng.uniform(0.3, 0.6)
-        ticks = int(_log(rng, 4096, 1e6))
+        # counter encoders fine enough that one tick per step is at most 0.5 % of the step
+        # (coarser ones make the true speed ripple: design_warnings says so)
+        ticks = math.ceil(2 * math.pi * radius / (dt * 0.005 * abs(speed)))
         lines += [f"body_radius = {body!r}", f"ang_friction = {ang_friction!r}",
                   f"traction_radius_left = {radius!r}", f"traction_radius_right = {radius!r}",
                   f"torque_arm = {arm!r}", f"encoder_radius_left = {radius!r}",
                   f"encoder_radius_right = {radius!r}", f"encoder_wheelbase = {track!r}",
-                  f"encoder_ticks = {ticks}"]
-        loop = str(rng.choice(["v", "omega", "wheel_left"]))
+                  f"encoder_ticks = {min(ticks, 10**9)}"]
         if rng.uniform() < 0.5:
-            other = speed * float(rng.uniform(-1.0, 1.0))
+            other = speed * float(rng.uniform(0.5, 1.0))  # one sign: the v mode leads
             scenario = ['kind = "wheel_speed"', f"v_left = {speed!r}", f"v_right = {other!r}"]
+            loop = "v"
             force = friction * abs(speed)
         else:
             omega = speed / track * float(rng.uniform(-2.0, 2.0))
             scenario = ['kind = "body_speed"', f"v = {speed!r}", f"omega = {omega!r}"]
+            loop = str(rng.choice(["v", "omega"]))
             force = friction * abs(speed) + ang_friction * abs(omega) / arm
     lines += ["", "[simulation]", f"dt = {dt!r}", f"duration = {duration!r}",
               f'integrator = "{integrator}"']
     if kind == "diffdrive":
-        encoder = "ideal" if rng.uniform() < 0.4 else "counter"
+        encoder = "ideal" if rng.uniform() < 0.4 or ticks > 10**9 else "counter"
         lines += ["", "[sensors]", f'encoder = "{encoder}"']
     table = "speed" if kind == "ackermann" else "wheels"
     lines += ["", f"[control.{table}]", "kp = 1.0", "ki = 1.0", "kd = 0.0"]

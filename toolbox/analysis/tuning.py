@@ -301,6 +301,7 @@ def _stable_or_error(res: TuningResult, basis: str, what: str) -> None:
 
 STEP_REFINE_ROUNDS = 20  # outer rounds: damping for the overshoot, then wn for the settling time
 STEP_ZETA_MAX = 8.0  # beyond 1 the pair is real: a slow pole near the PI's zero, a fast one
+STEP_SLOWER_MAX = 4  # halvings of wn when no damping meets the overshoot (wn / 16 at most)
 
 
 def linear_step(ss: StateSpaceData, horizon_s: float, points: int = 4000
@@ -493,6 +494,7 @@ class StepSearch:
                 else math.inf
             return max(miss_os, miss_ts)
 
+        slower = 0
         for _ in range(STEP_REFINE_ROUNDS):
             if score(best) == 0.0:
                 break
@@ -500,18 +502,25 @@ class StepSearch:
             if current is None:
                 break
             if os_of(current) > self.overshoot:  # more damping at this wn: bisect on zeta
-                lo, hi = zeta, STEP_ZETA_MAX
-                for _ in range(30):
+                lo, hi, met = zeta, STEP_ZETA_MAX, False
+                top = trial(STEP_ZETA_MAX, wn)  # the most damping tried: if it misses, so do all
+                for _ in range(30 if top is not None and os_of(top) <= self.overshoot else 0):
                     mid = 0.5 * (lo + hi)
                     if abs(mid - 1.0) < 1e-6:  # a double pole is not placed: step past it
                         mid = 1.0 + 1e-6
                     t = trial(mid, wn)
                     if t is not None and os_of(t) <= self.overshoot:
-                        hi, current = mid, t
+                        hi, current, met = mid, t, True
                     else:
                         lo = mid
                     if hi - lo < 1e-4:
                         break
+                if not met and slower < STEP_SLOWER_MAX:
+                    # no damping up to STEP_ZETA_MAX meets the overshoot at this wn (a torque
+                    # limit that winds the step up, the other mode of the wheels): slower
+                    slower += 1
+                    wn *= 0.5
+                    continue
                 zeta = hi
             if current is not None and score(current) < score(best):
                 best = current
