@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 from toolbox.controllers.limits import Limits
 from toolbox.design.bindings import declared_limits, unlike_limits
-from toolbox.design.rules import cross_rule
+from toolbox.design.rules import cross_rule, stop_exceeded
 from toolbox.design.tomlread import Table
 from toolbox.errors import DesignError
 
@@ -88,8 +88,7 @@ def parse_control_limits(control: Table, kind: str, robot: Any) -> tuple[Limits 
         stop = nominal.steering_limit
         steering = math.radians(t.number("steering_deg", math.degrees(stop), positive=True))
         if steering > stop + 1e-12:
-            raise t.error("steering_deg", f"must not exceed robot.steering_limit_deg = "
-                          f"{math.degrees(stop):g}", math.degrees(steering))
+            raise stop_exceeded(t.where, t.key("steering_deg"), steering, stop)
         default_rate = math.degrees(nominal.steering_rate_limit)
         rate = math.radians(t.number("steering_rate_deg_s", default_rate, positive=True,
                                      allow_inf=True))

@@ -18,6 +18,7 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from toolbox.design.tomlread import degree_note, radian_note
 from toolbox.errors import DesignError
 from toolbox.sim.references import POSITION_REFERENCES
 
@@ -93,13 +94,29 @@ def choose_controller(where: str, reference: Any, polar: Any, mpc: Any) -> Contr
 
 
 # ---- limits against the robot's stops ---------------------------------------------------------
+STOP_KEY = "robot.steering_limit_deg"
+
+
+def stop_exceeded(where: str, key: str, asked: float, stop: float) -> DesignError:
+    """The error of a steering angle ``asked`` [rad] (given as ``key``) beyond the robot's
+    stop ``stop`` [rad]. When the stop itself looks like radians (0.6 typed for 34 deg) it is
+    the key to blame, and the message says so with the radians hint."""
+    stop_deg, asked_deg = math.degrees(stop), float(f"{math.degrees(asked):.12g}")
+    note = radian_note(STOP_KEY, stop_deg, True)
+    if note is not None:
+        return DesignError(where, "", f"{note}: {key} = {asked_deg:g} deg exceeds the stop it "
+                           f"reads, {stop_deg:g} deg (write the stop in degrees, "
+                           f"{STOP_KEY} = {math.degrees(stop_deg):.4g} if it is "
+                           f"{stop_deg:g} rad)")
+    return DesignError(where, key, f"must not exceed {STOP_KEY} = {stop_deg:g}", asked_deg)
+
+
 @cross_rule
 def steering_within_the_stop(design: Design) -> None:
     """Every steering angle the file asks for is within the robot's steering stop."""
     if design.kind != "ackermann":
         return
     stop = design.robot.nominal.steering_limit
-    stop_deg = math.degrees(stop)
     asked = []
     if design.polar is not None:
         asked.append(("control.polar.steering_max_deg", design.polar.w_max))
@@ -110,8 +127,7 @@ def steering_within_the_stop(design: Design) -> None:
         asked.append(("scenario.steering_deg", abs(steering)))
     for key, value in asked:
         if value > stop + 1e-12:
-            raise refuse(design, key, f"must not exceed robot.steering_limit_deg = "
-                         f"{stop_deg:g}", float(f"{math.degrees(value):.12g}"))
+            raise stop_exceeded(str(design.path), key, value, stop)
 
 
 # ---- what fits ------------------------------------------------------------------------------
@@ -219,11 +235,122 @@ def mpc_fits(design: Design) -> None:
 
 # ---- warnings: valid designs that a user should hear about ---------------------------------
 COARSE_ENCODER = 0.25  # a tick per step above this fraction of the speed limit is a warning
+# A wheel radius beyond the robot's track (or the car's wheelbase) is a wheel wider than the
+# robot; one below 1/500 of it a wheel of 1 mm on a 0.5 m robot: a unit slip either way
+# (35 typed for 35 mm, or 0.035 mm for 35 mm), never a robot.
+RADIUS_TOO_SMALL = 1 / 500
+# A speed or yaw-rate limit above what the wheels reach at the torque limit, by more than this
+# factor: limits are rounded catalogue values, and the presets put theirs at the reach
+# (TurtleBot3 Burger: 0.2108 m/s declared, 0.2109 m/s reached at 1.5 N m).
+REACH_MARGIN = 1.1
+
+
+def _given(design: Design) -> dict:
+    """The design file as written (which keys it gives), {} without its text."""
+    import tomllib
+
+    try:
+        return tomllib.loads(design.source) if design.source else {}
+    except tomllib.TOMLDecodeError:  # the loader read it already; kept as a guard
+        return {}
+
+
+def _has(doc: dict, dotted: str) -> bool:
+    node: Any = doc
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def radius_warnings(design: Design, doc: dict) -> list[str]:
+    """A wheel radius far from the body size (``RADIUS_TOO_SMALL``, or beyond the track or
+    wheelbase), per key given in the file (``robot.*`` and ``robot.true.*``)."""
+    out = []
+    for prefix, params in (("robot", design.robot.nominal), ("robot.true", design.robot.true)):
+        if design.kind == "diffdrive":
+            size_key, size = "encoder_wheelbase", params.encoder_wheelbase
+            radii = ("traction_radius_left", "traction_radius_right", "encoder_radius_left",
+                     "encoder_radius_right")
+            what = "track"
+        else:
+            size_key, size = "wheelbase", params.wheelbase
+            radii, what = ("traction_radius",), "wheelbase"
+        for name in radii:
+            key = f"{prefix}.{name}"
+            if not _has(doc, key):
+                continue
+            r = float(getattr(params, name))
+            if r > size:
+                why = f"is larger than the {what} robot.{size_key} = {size:g} m"
+            elif r < RADIUS_TOO_SMALL * size:
+                why = (f"is below 1/{1 / RADIUS_TOO_SMALL:g} of the {what} robot.{size_key} = "
+                       f"{size:g} m")
+            else:
+                continue
+            out.append(f"{design.path}: {key} = {r:g} m {why}: a unit slip? (radii are in "
+                       f"metres: {r:g} mm = {r / 1000:g} m)")
+    return out
+
+
+def _reach(params: Any, torque: float) -> tuple[float, float]:
+    """(speed [m/s], yaw rate [rad/s]) the centred robot settles at with every wheel at
+    ``torque`` [N m]: M v' = F - b v and Iz w' = L (F_r - F_l) - beta w at rest
+    (Ackermann: no yaw rate limit, nan)."""
+    if hasattr(params, "traction_radius"):
+        return torque / (params.traction_radius * params.lin_friction), math.nan
+    force = torque * (1 / params.traction_radius_left + 1 / params.traction_radius_right)
+    return force / params.lin_friction, params.torque_arm * force / params.ang_friction
+
+
+def reach_warnings(design: Design, doc: dict) -> list[str]:
+    """A speed or yaw-rate limit the wheels cannot reach at the torque limit of the controller
+    it binds (``REACH_MARGIN``), per key given in the file; none without a torque limit (the
+    design declares no wheel-speed limit: the torque is what bounds the wheels). A key whose
+    value looks like degrees has that note already (``tomlread.degree_note``)."""
+    pid = design.speed_pid if design.kind == "ackermann" else design.wheel_pid
+    pid_torque = pid.limit if pid is not None else math.inf
+    mpc_torque = design.mpc.limits.torque if design.mpc is not None else -math.inf
+    caps = []  # (key, value [m/s or rad/s], which: 0 speed / 1 yaw rate, torque [N m])
+    if design.limits is not None:
+        shared = max(pid_torque, mpc_torque)
+        lim = design.limits
+        caps += [("control.limits.speed_max", lim.speed_max, 0, shared),
+                 ("control.limits.speed_min", -lim.speed_min, 0, shared),
+                 ("control.limits.omega", lim.omega, 1, shared)]
+    if design.polar is not None and design.kind == "diffdrive":
+        caps += [("control.polar.v_max", design.polar.v_max, 0, pid_torque),
+                 ("control.polar.w_max", design.polar.w_max, 1, pid_torque)]
+    elif design.polar is not None:
+        caps.append(("control.polar.v_max", design.polar.v_max, 0, pid_torque))
+    if design.mpc is not None:
+        lim = design.mpc.limits
+        caps += [("control.mpc.limits.speed_max", lim.speed_max, 0, mpc_torque),
+                 ("control.mpc.limits.speed_min", -lim.speed_min, 0, mpc_torque),
+                 ("control.mpc.limits.omega", lim.omega, 1, mpc_torque)]
+    out = []
+    for key, value, which, torque in caps:
+        if not (_has(doc, key) and math.isfinite(value) and math.isfinite(torque)):
+            continue
+        if which == 1 and degree_note(key, value) is not None:
+            continue
+        reach = max(_reach(design.robot.nominal, torque)[which],
+                    _reach(design.robot.true, torque)[which])
+        if abs(value) > REACH_MARGIN * reach:
+            unit, what = ("m/s", "speed") if which == 0 else ("rad/s", "yaw rate")
+            out.append(f"{design.path}: {key} = {value:g} {unit} is beyond the {what} the "
+                       f"wheels reach at the {torque:g} N m torque limit, {reach:.4g} {unit} "
+                       "(every wheel at the limit against the friction): a unit slip, or a "
+                       "limit that never binds?")
+    return out
 
 
 def design_warnings(design: Design) -> list[str]:
-    """One-line notes on a valid design (the loader adds them to ``Design.warnings``)."""
-    out = []
+    """One-line notes on a valid design (the loader adds them to ``Design.warnings``): a coarse
+    encoder, a wheel radius far from the body size, a speed or yaw-rate limit beyond reach."""
+    doc = _given(design)
+    out = [*radius_warnings(design, doc), *reach_warnings(design, doc)]
     if design.kind == "diffdrive" and design.encoder != "ideal":
         p = design.robot.nominal
         tick = p.encoder_resolution * min(p.encoder_radius_left, p.encoder_radius_right) \

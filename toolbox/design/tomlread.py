@@ -6,7 +6,8 @@ A section parser takes a ``Table``, reads each key it knows with the typed gette
 Every value is checked for type, range and size before anyone uses it: numbers are finite (or
 infinite where allowed) and at most ``MAX_NUMBER`` in magnitude, whole numbers at most
 ``MAX_INTEGER``, strings printable and short. Degree keys (``*_deg``, ``*_deg_s``) whose value
-looks like radians add a one-line note to ``Table.notes`` (shown as a warning by every command).
+looks like radians, and radian-rate keys (``RADIAN_RATE_KEYS``) whose value looks like degrees,
+add a one-line note to ``Table.notes`` (shown as a warning by every command).
 """
 
 from __future__ import annotations
@@ -48,6 +49,24 @@ def radian_note(key: str, value: float, limit_like: bool) -> str | None:
     deg = math.degrees(value)
     return (f"{key} = {value:g} looks like radians ({value:g} rad = {deg:.4g} deg); "
             f"{key.rsplit('.', 1)[-1]} is in degrees")
+
+
+# Keys in radians per second (no ``_deg`` suffix), and the yaw rate above which a value reads
+# as degrees per second: 30 rad/s is 4.8 turns a second, beyond any wheeled robot's yaw rate,
+# while 30 to 360 deg/s are everyday ones (180 typed for 3.14 rad/s).
+RADIAN_RATE_KEYS = ("control.limits.omega", "control.mpc.limits.omega", "control.polar.w_max",
+                    "scenario.omega")
+DEGREE_LOOKING_RATE = 30.0  # rad/s
+
+
+def degree_note(key: str, value: float) -> str | None:
+    """Why a value of a rad/s key looks like degrees per second, or None (at least
+    ``DEGREE_LOOKING_RATE`` in magnitude)."""
+    if abs(value) < DEGREE_LOOKING_RATE or not math.isfinite(value):
+        return None
+    return (f"{key} = {value:g} looks like degrees per second ({value:g} deg/s = "
+            f"{math.radians(value):.4g} rad/s; {value:g} rad/s would be "
+            f"{value / (2 * math.pi):.3g} turns a second); {key.rsplit('.', 1)[-1]} is in rad/s")
 
 
 class Table:
@@ -131,6 +150,10 @@ class Table:
             raise self.error(name, f"must be <= {maximum:g}", value)
         if name.endswith(("_deg", "_deg_s")) and name in self.data:
             note = radian_note(self.key(name), value, positive)
+            if note is not None:
+                self.notes.append(f"{self.where}: {note}")
+        if self.key(name) in RADIAN_RATE_KEYS and name in self.data:
+            note = degree_note(self.key(name), value)
             if note is not None:
                 self.notes.append(f"{self.where}: {note}")
         return value
