@@ -350,7 +350,8 @@ def design_warnings(design: Design) -> list[str]:
     """One-line notes on a valid design (the loader adds them to ``Design.warnings``): a coarse
     encoder, a wheel radius far from the body size, a speed or yaw-rate limit beyond reach."""
     doc = _given(design)
-    out = [*radius_warnings(design, doc), *reach_warnings(design, doc)]
+    # a radius slip makes the reach wrong too: its one warning says what to fix
+    out = radius_warnings(design, doc) or reach_warnings(design, doc)
     if design.kind == "diffdrive" and design.encoder != "ideal":
         p = design.robot.nominal
         tick = p.encoder_resolution * min(p.encoder_radius_left, p.encoder_radius_right) \
