@@ -162,6 +162,7 @@ def test_a_steering_stop_in_radians_is_the_key_the_error_blames(tmp_path):
     with pytest.raises(DesignError) as err:
         load_design(path)
     msg = str(err.value)
+    assert err.value.key == "robot.steering_limit_deg"
     assert msg.startswith(f"{path}: robot.steering_limit_deg = 0.6 looks like radians "
                           "(0.6 rad = 34.38 deg); steering_limit_deg is in degrees: "), msg
     assert "\n" not in msg

@@ -103,11 +103,11 @@ def stop_exceeded(where: str, key: str, asked: float, stop: float) -> DesignErro
     the key to blame, and the message says so with the radians hint."""
     stop_deg, asked_deg = math.degrees(stop), float(f"{math.degrees(asked):.12g}")
     note = radian_note(STOP_KEY, stop_deg, True)
-    if note is not None:
-        return DesignError(where, "", f"{note}: {key} = {asked_deg:g} deg exceeds the stop it "
-                           f"reads, {stop_deg:g} deg (write the stop in degrees, "
-                           f"{STOP_KEY} = {math.degrees(stop_deg):.4g} if it is "
-                           f"{stop_deg:g} rad)")
+    if note is not None:  # the note reads "<STOP_KEY> = ... looks like radians (...)"
+        return DesignError(where, STOP_KEY, f"{note.removeprefix(STOP_KEY + ' ')}: {key} = "
+                           f"{asked_deg:g} deg exceeds the stop it reads, {stop_deg:g} deg "
+                           f"(write the stop in degrees, {STOP_KEY} = "
+                           f"{math.degrees(stop_deg):.4g} if it is {stop_deg:g} rad)")
     return DesignError(where, key, f"must not exceed {STOP_KEY} = {stop_deg:g}", asked_deg)
 
 
