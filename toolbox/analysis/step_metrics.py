@@ -1,8 +1,10 @@
 """Step characteristics: the one definition of overshoot, settling and steady-state error.
 
-Every user of a step metric reads it from here: the figures and the tuner (``step_info`` of
-one response, python-control's definitions), the scenario requirements of ``toolbox check``
-(``step_metrics`` of a run), and the sweeps (``step_metrics_batch``, the same numbers for many
+Every user of a step metric reads it from here: the figures and the tuner's linear loop step
+(``step_info`` of one response, python-control's definitions), the scenario requirements of
+``toolbox check`` and the goals of ``toolbox design --overshoot/--settling`` on a speed scenario
+(``step_metrics`` of the design's run: the designer calls the judge's function on the same run,
+``tuning.scenario_step``), and the sweeps (``step_metrics_batch``, the same numbers for many
 robots at once). One rule for a response that has not settled by its end: its settling time is
 ``inf`` (it does not settle within the run); metrics that do not exist (a zero final value, a
 non-finite response) are NaN.

@@ -1,9 +1,11 @@
 """``toolbox design DESIGN --loop NAME --method rootlocus|bode [goals] [--plot P] [--write]``.
 
-Root locus goals: ``--zeta`` and ``--wn``, or ``--overshoot`` and ``--settling``. Bode goals:
-``--crossover`` and ``--phase-margin``. ``--basis implemented`` designs on the loop as the
-simulator runs it (the discrete margins then meet the goal). Prints the gains and the achieved
-margins, continuous and as implemented.
+Root locus goals: ``--zeta`` and ``--wn``, or ``--overshoot`` and ``--settling`` (on a speed
+scenario judged on the design's own run, true speed, worst channel, as ``toolbox check`` judges
+``max_overshoot_pct`` and ``settling_time_s``; on a position scenario on the loop's linear
+step). Bode goals: ``--crossover`` and ``--phase-margin``. ``--basis implemented`` designs on
+the loop as the simulator runs it (the discrete margins then meet the goal). Prints the gains
+and the achieved margins, continuous and as implemented.
 """
 
 from __future__ import annotations
