@@ -146,3 +146,39 @@ def test_the_written_design_passes_check_with_the_goals_as_requirements(tmp_path
     os_row = rows["scenario.max_overshoot_pct"]
     assert os_row.passed and rows["scenario.settling_time_s"].passed, os_row.message
     assert f"overshoot {os_row.value:.6g} %" in line  # what the command printed is judged
+
+
+class _Run:
+    """A run's signals by name, as ``SimulationResult`` gives them."""
+
+    def __init__(self, t: np.ndarray, signals: dict) -> None:
+        self.t, self._signals = t, signals
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self._signals[name]
+
+
+def test_the_judge_and_the_figures_share_the_step_definitions():
+    # step_metrics (the judge, and the designer through it) and step_info (the figures and the
+    # linear loop step) are one definition: on random second-order steps with noise, of either
+    # sign, the overshoot agrees to 1e-12 and the settling time exactly (the same sample)
+    from types import SimpleNamespace
+
+    from toolbox.analysis.step_metrics import step_info, step_metrics
+    from toolbox.sim.references import CarSpeedReference
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 10.0, 2001)
+    for _ in range(50):
+        zeta, wn = rng.uniform(0.1, 1.5), 10 ** rng.uniform(-0.5, 1)
+        target = float(rng.choice([-1.0, 1.0]) * 10 ** rng.uniform(-2, 2))
+        wd = wn * math.sqrt(abs(1 - zeta * zeta)) + 1e-9
+        y = target * (1 - np.exp(-zeta * wn * t) * np.cos(wd * t))
+        y += target * 1e-3 * rng.standard_normal(t.size)
+        run = _Run(t, {"v": y, "v_ref": np.full(t.size, target)})
+        design = SimpleNamespace(reference=CarSpeedReference(target))
+        judged = step_metrics(run, design, 2.0)
+        info = step_info(t, y, target)
+        assert judged["overshoot_pct"] == pytest.approx(info.overshoot_pct, rel=1e-12,
+                                                        abs=1e-12)
+        assert judged["settling_time_s"] == info.settling_time_s
