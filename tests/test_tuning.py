@@ -183,7 +183,7 @@ def test_step_goals_met_on_the_predicted_step(seed_designs, design, loop, oversh
     from toolbox.analysis.tuning import design_step_goals, step_goals_met
 
     d = seed_designs[design]
-    r = design_step_goals(d, loop, overshoot, settling, basis)
+    r = design_step_goals(d, loop, overshoot, settling, basis, on="loop")
     assert step_goals_met(r)
     lp = loop_of(d, loop, r.gains)
     sys = lp.implemented_tf() if basis == "implemented" else lp.continuous_tf()
@@ -197,13 +197,13 @@ def test_step_goals_met_on_the_predicted_step(seed_designs, design, loop, oversh
 
 
 def test_step_goals_that_a_pi_cannot_meet_are_refused_and_nothing_is_written(tmp_path):
-    # A PI at 10 Hz on this car cannot settle within 0.2 s without overshoot: the best pair is
-    # reported with its predicted step, exit 2, one line, and --write leaves the file as it was.
+    # A PI at 10 Hz on this car cannot settle within half the 0.1 s period: the best pair is
+    # reported with its step, exit 2, one line, and --write leaves the file as it was.
     src = SEED / "ackermann_speed.toml"
     path = tmp_path / "car.toml"
     path.write_text(src.read_text().replace("dt = 0.001", "dt = 0.1"))
     before = path.read_bytes()
     code = main(["design", str(path), "--loop", "speed", "--method", "rootlocus",
-                 "--overshoot", "1", "--settling", "0.2", "--basis", "implemented", "--write"])
+                 "--overshoot", "1", "--settling", "0.05", "--basis", "implemented", "--write"])
     assert code == 2
     assert path.read_bytes() == before

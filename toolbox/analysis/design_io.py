@@ -46,7 +46,8 @@ def describe(design: Design, r: TuningResult) -> str:
     goals = ", ".join(f"{k} = {v:.6g}" for k, v in r.goals.items())
     got = ", ".join(f"{k} = {v:.6g}" if math.isfinite(v) else f"{k} = none"
                     for k, v in r.achieved.items()
-                    if k not in ("pole", "step_overshoot_pct", "step_settling_s"))
+                    if k not in ("pole", "step_overshoot_pct", "step_settling_s")
+                    and not k.startswith("scenario_"))
     lines = [
         f"{design.name}: loop {r.loop}, {r.method} design on the {r.basis} loop",
         f"  goals        {goals}",
@@ -62,9 +63,12 @@ def describe(design: Design, r: TuningResult) -> str:
         a = r.achieved
         settle = f"{a['step_settling_s']:.4g} s" if math.isfinite(a["step_settling_s"]) \
             else "not settled"
+        how = ("(the start of the search; the goals are judged on the scenario's run, below)"
+               if "scenario_overshoot_pct" in a else
+               "(the goal pair was moved from the second-order formulas until the predicted "
+               "step met the goals)")
         lines.append(f"  step ({r.basis}, linear): overshoot {a['step_overshoot_pct']:.3g} %, "
-                     f"2 % settling {settle} (the goal pair was moved from the second-order "
-                     "formulas until the predicted step met the goals)")
+                     f"2 % settling {settle} {how}")
     elif r.method == "rootlocus":
         lines.append("  (overshoot/settling follow the second-order formulas only when the pair "
                      "dominates; the PI zero adds overshoot)")
