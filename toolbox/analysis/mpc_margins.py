@@ -1,74 +1,48 @@
-"""The MPC's local loop margins at the plant input and its latency budget.
+"""The MPC's local loop margins at the plant input, its common delay margin, its latency
+budget.
 
-Around the target (the robot at rest on it, heading as the MPC run ends, inputs zero, every
-stage's reference the target), the MPC's first input is, to first order, a linear state
-feedback u = K dx: the unconstrained QP of the real-time iteration at that point,
-du = -H^-1 g(x0), differentiated in x0 (central differences of 1e-6; the QP data are smooth
-there). With the prediction model's Jacobians (A, B) over one MPC period T, the loop broken at
-the plant input is the discrete system
-    x+ = A x + B e,  y = -K x              (compute delay none)
-    x+ = A x + B d,  d+ = e,  y = -K (A x + B d)   (compute delay one period: the MPC solves
-                                             from the state predicted under the pending command)
-whose loop gain e -> y closes as e = -y. Modes that the feedback cannot see or the inputs
-cannot move (the heading and the lateral position of a robot at rest) are removed first
-(``minimal``): they are integrators on the unit circle that no controller stabilises
-locally, and they do not enter the loop gain. Margins are the toolbox's own
-(``analysis.margins``): per input channel with the other closed, and the 2x2 disk margin.
+The loop is ``toolbox.analysis.mpc_linear``'s: linearised around the target, broken at the
+plant input with the controller's memory of its pending command kept inside the controller,
+so that with ``compute_delay`` the margins include the delay. Margins are the toolbox's own
+(``analysis.margins``) on that discrete loop: per input channel with the other closed, and
+the 2x2 disk margin; a per-channel delay margin is the discrete loop's phase margin over its
+crossover (a pure e^{-j w tau} on the sampled signal).
 
-The latency budget sets the solve times measured in the run (median, p99, max) against the
-period and the smallest per-channel delay margin: a solve longer than the delay margin is a
-latency the loop cannot absorb."""
+The common delay margin is the smallest latency that, on every input at once, destabilises
+the loop, computed exactly for the sampled-data loop (the continuous plant held by a ZOH,
+the latency splitting the period: ``MpcLinear.closed_loop_matrix``). A solve latency is such
+a latency, so the latency budget is the common delay margin (on top of the design's compute
+delay), set against the run's measured solve times: without compute delay every solve is a
+latency and must stay within the budget; with it the command waits for the next sample, so
+a solve must stay within the period and the budget is what is left for other latencies
+(communication, actuation)."""
 
 from __future__ import annotations
 
 import math
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 from scipy.linalg import orth
 
 from toolbox.analysis.loop_analysis import LoopAnalysis
 from toolbox.analysis.loops import StateSpaceData
 from toolbox.analysis.margins import margins, mimo_disk_margin
-from toolbox.mpc.condense import CondensedQp
-from toolbox.mpc.ocp import Ocp
+from toolbox.analysis.mpc_linear import (
+    MpcLinear,
+    common_delay_margin,
+    feedback_gain,
+    linearise,
+    plant_jacobians,
+    target_of,
+)
 
 if TYPE_CHECKING:
     from toolbox.design.schema import Design
     from toolbox.sim.results import SimulationResult
 
-EPSILON = 1e-6
-
-
-def feedback_gain(ocp: Ocp, x_star: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """K (nu x nx): d u_0 / d x0 of the unconstrained RTI QP at the rest point ``x_star``."""
-    cq = CondensedQp(ocp)
-    theta = cq.theta()
-    w_star = ocp.initial_guess(x_star)
-    data = cq.data
-
-    def first_input(x0: np.ndarray) -> np.ndarray:
-        h, g = (np.array(v) for v in data(w_star, x0, ref, theta)[:2])
-        du = -np.linalg.solve(h, g.ravel())
-        return du[:ocp.nu]
-
-    k = np.zeros((ocp.nu, ocp.nx))
-    for i in range(ocp.nx):
-        e = np.zeros(ocp.nx)
-        e[i] = EPSILON
-        k[:, i] = (first_input(x_star + e) - first_input(x_star - e)) / (2 * EPSILON)
-    return k
-
-
-def plant_jacobians(ocp: Ocp, x_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the prediction model over one period at (x_star, u = 0)."""
-    x = ca.SX.sym("x", ocp.nx)
-    u = ca.SX.sym("u", ocp.nu)
-    f = ocp.step(x, u)
-    jac = ca.Function("plant_jacobians", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)])
-    a, b = jac(x_star, np.zeros(ocp.nu))
-    return np.array(a), np.array(b)
+__all__ = ["common_delay_margin", "feedback_gain", "latency_budget", "linearise",
+           "local_analysis", "loop_margins", "mpc_loop", "plant_jacobians"]
 
 
 def minimal(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
@@ -84,32 +58,17 @@ def minimal(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
     return t.T @ a @ t, t.T @ b, c @ t
 
 
+def broken_loop(lin: MpcLinear) -> StateSpaceData:
+    """The loop of ``lin`` broken at the plant input, e -> y = -a (closes as e = -y), its
+    controllable and observable part."""
+    a, b, c, d = lin.broken()
+    a, b, c = minimal(a, b, c)
+    return StateSpaceData(a, b, c, d, lin.period)
+
+
 def mpc_loop(design: Design, heading: float = 0.0) -> StateSpaceData:
     """The MPC's loop at the plant input, linearised around the target (module docstring)."""
-    settings = design.mpc
-    ocp = Ocp(design.robot.nominal, settings)
-    tx, ty = _target(design)
-    x_star = np.zeros(ocp.nx)
-    x_star[:3] = (tx, ty, heading)
-    ref = np.tile([tx, ty, 0.0], ocp.horizon + 1)
-    k = feedback_gain(ocp, x_star, ref)
-    a, b = plant_jacobians(ocp, x_star)
-    nx, nu = ocp.nx, ocp.nu
-    if settings.compute_delay:
-        a_l = np.block([[a, b], [np.zeros((nu, nx)), np.zeros((nu, nu))]])
-        b_l = np.vstack([np.zeros((nx, nu)), np.eye(nu)])
-        c_l = -k @ np.hstack([a, b])
-    else:
-        a_l, b_l, c_l = a, b, -k
-    a_l, b_l, c_l = minimal(a_l, b_l, c_l)
-    return StateSpaceData(a_l, b_l, c_l, np.zeros((nu, nu)), settings.period)
-
-
-def _target(design: Design) -> tuple[float, float]:
-    ref = design.reference
-    if hasattr(ref, "points"):
-        return ref.points[-1]
-    return ref.target
+    return broken_loop(linearise(design, heading))
 
 
 def channel_names(design: Design) -> tuple[str, str]:
@@ -136,38 +95,54 @@ def pid_margins(analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
     return {name: la.implemented.as_dict() for name, la in analyses.items()}
 
 
-def latency_budget(result: SimulationResult, period: float, delay_margin_s: float
-                   ) -> dict[str, Any]:
-    """Solve times of the run (ms) against the period and the loop's delay margin."""
+def latency_budget(result: SimulationResult, period: float, common_margin_s: float,
+                   compute_delay: bool, channel_margin_s: float = math.inf) -> dict[str, Any]:
+    """The latency budget [ms]: the common delay margin ``common_margin_s`` [s] (the extra
+    latency on every input at once that the linearised loop tolerates, on top of the
+    design's compute delay), against the run's solve times (module docstring).
+    ``channel_margin_s``: the smallest per-channel delay margin, for comparison."""
     log = result.meta.get("controller_log") or []
     solve = 1e3 * np.array([e["solve_time_s"] for e in log]) if log else np.array([np.nan])
     p99, worst = float(np.percentile(solve, 99)), float(np.max(solve))
-    budget = min(1e3 * period, 1e3 * delay_margin_s)
+    budget = 1e3 * common_margin_s
+    period_ms = 1e3 * period
+    # with the compute delay a solve only has to end before the next sample; without it the
+    # solve itself is a latency on every input
+    limit, what = ((period_ms, "period (compute delay: the command waits for the next "
+                    "sample)") if compute_delay else (budget, "latency budget"))
     verdict = "n/a"
+    within = bool(worst <= limit)
     if math.isfinite(worst):
-        verdict = (f"max solve {100 * worst / budget:.3g} % of the budget "
-                   f"(min of period and delay margin)")
-        verdict += ": within" if worst <= budget else ": OVER"
-    return {"solve_median_ms": float(np.median(solve)), "solve_p99_ms": p99,
-            "solve_max_ms": worst, "period_ms": 1e3 * period,
-            "delay_margin_ms": 1e3 * delay_margin_s,
-            "p99_of_period_pct": 100 * p99 / (1e3 * period),
-            "p99_of_delay_margin_pct": 100 * p99 / (1e3 * delay_margin_s)
-            if delay_margin_s > 0 else math.inf,
-            "within_budget": bool(worst <= budget), "verdict": verdict}
+        verdict = f"max solve {100 * worst / limit:.3g} % of the {what}"
+        verdict += ": within" if within else ": OVER"
+    return {"budget_ms": budget, "common_delay_margin_ms": budget,
+            "solve_median_ms": float(np.median(solve)), "solve_p99_ms": p99,
+            "solve_max_ms": worst, "period_ms": period_ms,
+            "compute_delay": bool(compute_delay),
+            "delay_margin_ms": 1e3 * channel_margin_s,
+            "p99_of_period_pct": 100 * p99 / period_ms,
+            "p99_of_budget_pct": 100 * p99 / budget if budget > 0 else math.inf,
+            "within_budget": within, "verdict": verdict}
 
 
 def local_analysis(design: Design, mpc_result: SimulationResult,
                    pid_analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
     """{"margins": {"mpc": ..., "pid": ...}, "latency": ...} for ``toolbox compare``;
-    ``pid_analyses``: the design's PID loops as ``analyse_loops`` gives them."""
+    ``pid_analyses``: the design's PID loops as ``analyse_loops`` gives them. The MPC's
+    margins carry "common (all inputs)": the common delay margin [s]."""
     heading = float(mpc_result["theta"][-1])
-    loop = mpc_loop(design, heading)
-    mpc = loop_margins(loop, channel_names(design))
-    delays = [m["delay_margin_s"] for m in mpc.values()
-              if isinstance(m, dict) and m.get("delay_margin_s") is not None]
+    lin = linearise(design, heading)
+    mpc = loop_margins(broken_loop(lin), channel_names(design))
+    common = common_delay_margin(lin)
+    mpc[COMMON] = {"delay_margin_s": common}
+    delays = [m["delay_margin_s"] for name, m in mpc.items()
+              if name != COMMON and isinstance(m, dict) and m.get("delay_margin_s") is not None]
     dm = min(delays) if delays else math.inf
+    tx, ty = target_of(design)
     return {"margins": {"mpc": mpc, "pid": pid_margins(pid_analyses)},
-            "latency": latency_budget(mpc_result, design.mpc.period, dm),
-            "operating_point": {"x": _target(design)[0], "y": _target(design)[1],
-                                "heading_rad": heading}}
+            "latency": latency_budget(mpc_result, design.mpc.period, common,
+                                      design.mpc.compute_delay, dm),
+            "operating_point": {"x": tx, "y": ty, "heading_rad": heading}}
+
+
+COMMON = "common (all inputs)"

@@ -45,6 +45,7 @@ from toolbox.model.params import (
     loaded_radii,
 )
 from toolbox.model.sensors import ENCODER_MODES
+from toolbox.sim.closedloop import MAX_DELAY_STEPS
 from toolbox.sim.references import (
     BodySpeedReference,
     CarSpeedReference,
@@ -259,7 +260,7 @@ def _robot(t: Table, kind: str) -> tuple[Robot, dict]:
 
 def _simulation(t: Table, seedy: bool) -> SimulationSettings:
     t.declare(("dt", "duration", "integrator", "substeps", "start_x", "start_y",
-               "start_heading_deg"))
+               "start_heading_deg", "latency"))
     dt = t.number("dt", positive=True, minimum=DT_RANGE[0], maximum=DT_RANGE[1])
     duration = t.number("duration", positive=True)
     if duration / dt > MAX_STEPS + 0.5:
@@ -274,8 +275,10 @@ def _simulation(t: Table, seedy: bool) -> SimulationSettings:
     substeps = t.integer("substeps", 4, minimum=1, maximum=MAX_SUBSTEPS)
     start = (t.number("start_x", 0.0), t.number("start_y", 0.0),
              math.radians(t.number("start_heading_deg", 0.0)))
+    # the simulator's latency buffer holds at most MAX_DELAY_STEPS steps
+    latency = t.number("latency", 0.0, nonnegative=True, maximum=MAX_DELAY_STEPS * dt)
     t.finish()
-    return SimulationSettings(dt, duration, integrator, substeps, start)
+    return SimulationSettings(dt, duration, integrator, substeps, start, latency)
 
 
 def _pid(t: Table, torque: float = math.inf) -> PIDGains:

@@ -30,13 +30,16 @@ CONTROLLER_LABELS = {"pid": "PID speed loop", "polar_pid": "polar + PID", "mpc":
 
 @dataclass(frozen=True)
 class SimulationSettings:
-    """dt [s], duration [s], integrator, RK4 substeps, start pose (x [m], y [m], theta [rad])."""
+    """dt [s], duration [s], integrator, RK4 substeps, start pose (x [m], y [m], theta [rad]),
+    latency [s]: every command reaches the plant this long after it was computed, on top of
+    ``control.compute_delay`` (``ClosedLoop.latency``)."""
 
     dt: float
     duration: float
     integrator: Integrator
     substeps: int
     start: tuple[float, float, float]
+    latency: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,7 @@ class Design:
             start=self.simulation.start,
             steering_rate=self.limits.steering_rate if self.limits is not None else math.inf,
             delay_steps=self.delay_steps,
+            latency=self.simulation.latency,
         )
         return replace(loop, **changes) if changes else loop
 

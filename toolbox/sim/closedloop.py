@@ -15,6 +15,10 @@ applied during step k+d (a controller that needs its period to compute), through
 the last d commands; the MPC, an external controller, delays its own commands by its period
 instead. With ``delay_buffer = D`` the buffer holds D commands and the delay is the loop
 parameter ``delay_steps`` (0..D, one compiled step for robots with different delays).
+With ``latency = L`` [s] (the design's ``simulation.latency``) every command, the MPC's too,
+reaches the plant L after it was computed, on top of the compute delay: with L = n dT + f
+(0 <= f < dT) step k holds the command of step k-n-1 for f, then that of step k-n for the
+rest of the step (the integrator splits the step at f; the log shows the latter).
 An Ackermann plant with a steering actuator (``AckermannParams.actuated``) carries the wheel
 angle ``steering_actual``; ``steering`` is the command.
 
@@ -122,6 +126,7 @@ class ClosedLoop:
     delay_buffer: int | None = None  # D: delay_steps (<= D) is a parameter of the step
     steering_lag: bool = False       # the actuator's lag even at time constant 0 (a sweep
                                      # varies it; exp(-h/0) = 0 makes it the ideal actuator)
+    latency: float = 0.0             # s: every command reaches the plant this much later
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and math.isfinite(self.dt)):
@@ -136,6 +141,11 @@ class ClosedLoop:
                     not 0 <= value <= MAX_DELAY_STEPS:
                 raise SimulationError(f"{name} must be a whole number of steps in 0.."
                                       f"{MAX_DELAY_STEPS}, got {value!r}")
+        if not (math.isfinite(self.latency) and self.latency >= 0) or \
+                self.latency > MAX_DELAY_STEPS * self.dt:
+            raise SimulationError(f"latency must be finite, >= 0 and at most "
+                                  f"{MAX_DELAY_STEPS} steps ({MAX_DELAY_STEPS * self.dt:g} s), "
+                                  f"got {self.latency!r}")
         if self.delay_buffer is not None and self.delay_steps > self.delay_buffer:
             raise SimulationError(f"delay_steps {self.delay_steps} exceeds the buffer of "
                                   f"{self.delay_buffer} steps")
@@ -170,6 +180,9 @@ class ClosedLoop:
                           np.array([x0, y0, th0, 0, 0.0, 0.0])))
         else:
             parts.append(("plant", ACK_PLANT, np.array([x0, y0, th0, 0, 0.0])))
+        for j in range(1, self._latency_split[0] + 1):
+            parts.append((f"latency{j}", (f"command_latency{j}_0", f"command_latency{j}_1"),
+                          np.zeros(2)))
         traj = self._trajectory
         if traj is not None:
             parts.append(("traj", traj.state_names, traj.initial_state()))
@@ -189,6 +202,18 @@ class ClosedLoop:
                 parts.append((f"delay{tag}", (f"command_delayed{tag}_0",
                                               f"command_delayed{tag}_1"), np.zeros(2)))
         return parts
+
+    @cached_property
+    def _latency_split(self) -> tuple[int, float]:
+        """(commands the latency buffer holds, f [s]): latency = n dt + f, 0 <= f < dt; the
+        buffer holds n + 1 commands where f > 0, n where the latency is whole steps."""
+        if self.latency <= 0:
+            return 0, 0.0
+        n = math.floor(self.latency / self.dt + 1e-9)  # whole steps, robust to rounding
+        f = self.latency - n * self.dt
+        if f <= 1e-9 * self.dt:
+            return n, 0.0
+        return n + 1, f
 
     @property
     def _buffer_steps(self) -> int:
@@ -349,12 +374,17 @@ class ClosedLoop:
                 command = self._car(z, s, new, log, v_ref, w_ref, meas_v, speed_gains,
                                     nominal, dt)
             command = self._delay(z, s, new, command, pack)
+        command, first, f = self._latency(z, s, new, command, pack)
         if v_ref is not None:
             log["v_ref"] = v_ref
             log["omega_ref" if self.kind == "diffdrive" else "steering_ref"] = w_ref
 
-        # 3. integrate
-        plant_next = self._plant_step(plant, command, true, dt)
+        # 3. integrate (split at f where a latency switches the command inside the step)
+        if first is None:
+            plant_next = self._plant_step(plant, command, true, dt)
+        else:
+            mid = self._plant_step(plant, first, true, f)
+            plant_next = self._plant_step(mid, command, true, dt - f)
         new["plant"] = plant_next
 
         # 4. sense
@@ -388,6 +418,23 @@ class ClosedLoop:
         fn = ca.Function("closed_loop_step", [z, ext, pack.vector()], [z_next, values],
                          ["z", "ext", "p"], ["z_next", "log"])
         return names, fn, tuple(pack.names), pack.numeric()
+
+    def _latency(self, z, s, new, command, pack: ParamPack):
+        """(command at the step's end, command before the switch or None, switch time f):
+        the latency buffer shifts by one and the command computed now enters it."""
+        depth, f = self._latency_split
+        if depth == 0:
+            return command, None, None
+        keys = [f"latency{j}" for j in range(1, depth + 1)]
+        held = [z[s[key]] for key in keys]
+        new[keys[0]] = command
+        for j in range(1, depth):
+            new[keys[j]] = held[j - 1]
+        if f == 0.0:
+            return held[-1], None, None
+        # the command of step k-n acts from f on; that of step k-n-1 before it (n = depth - 1)
+        late = held[-2] if depth >= 2 else command
+        return late, held[-1], pack.scalar("latency_split", f)
 
     def _delay(self, z, s, new, command, pack: ParamPack):
         """The command applied this step: computed ``delay_steps`` steps ago (the buffer shifts

@@ -165,6 +165,11 @@ def local_rows(local: dict) -> list[tuple[str, str]]:
             if set(ms) == {"disk_margin"}:
                 out.append((f"local margins {who}, {ch}", metric_text(_nan(ms["disk_margin"]))))
                 continue
+            if set(ms) == {"delay_margin_s"}:  # the common delay margin (every input)
+                out.append((f"local margins {who}, {ch}",
+                            f"DM {metric_text(_nan(ms['delay_margin_s']))} s (a latency on "
+                            "every input at once, sampled-data exact)"))
+                continue
             if not ms.get("stable", True):  # no margins: none printed in their place
                 out.append((f"local margins {who} at {ch}", "unstable (closed loop unstable)"))
                 continue
@@ -175,12 +180,14 @@ def local_rows(local: dict) -> list[tuple[str, str]]:
             out.append((f"local margins {who} at {ch}", ", ".join(parts)))
     lat = local.get("latency")
     if lat:
-        out.append(("latency budget (MPC)", "solve median "
+        extra = " on top of the one-period compute delay" if lat.get("compute_delay") else ""
+        out.append(("latency budget (MPC)",
+                    f"{metric_text(_nan(lat.get('budget_ms')))} ms of extra latency on every "
+                    f"input{extra} (the common delay margin); solve median "
                     f"{metric_text(_nan(lat.get('solve_median_ms')))} / p99 "
                     f"{metric_text(_nan(lat.get('solve_p99_ms')))} / max "
-                    f"{metric_text(_nan(lat.get('solve_max_ms')))} ms against period "
-                    f"{metric_text(_nan(lat.get('period_ms')))} ms and delay margin "
-                    f"{metric_text(_nan(lat.get('delay_margin_ms')))} ms: "
+                    f"{metric_text(_nan(lat.get('solve_max_ms')))} ms, period "
+                    f"{metric_text(_nan(lat.get('period_ms')))} ms: "
                     f"{lat.get('verdict', 'n/a')}"))
     return out
 

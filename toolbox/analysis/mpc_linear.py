@@ -1,0 +1,293 @@
+"""The MPC's closed loop linearised around its target, as the robot runs it.
+
+Around the target (the robot at rest on it, inputs zero, every stage's reference the target)
+the MPC's first input is, to first order, u = K x_hat: the unconstrained QP of the real-time
+iteration, du = -H^-1 g(x0), differentiated in x0 (central differences of 1e-6; the QP data
+are smooth there). Its warm start drops out to first order: at a zero-residual optimum a
+Gauss-Newton step from any nearby guess lands on the optimum to second order.
+
+The loop has two parts, kept apart so that it can be broken where the real loop is:
+- the plant: the robot's physical states xp (the prediction's states without the
+  controller's memory) over one period T, input a (the applied command, held); exact (RK4
+  of ``FINE_SUBSTEPS`` substeps, 1e-10 relative), and over any part h of a period, which a
+  latency needs (``split``);
+- the controller, with its own memory as internal states (``settings.compute_delay``):
+  none:   x_hat = [xp; m],                      u = K x_hat,  a = u,  m+ = S a
+  period: x_hat = F([xp; m], p) (predicted),    u = K x_hat,  a = p,  p+ = u,  m+ = S p
+  where p is the pending command (the command the controller believes is being applied,
+  ``MpcState.pending``) and m the memory of the last applied steering that the Ackermann
+  prediction carries as its fifth state when the car has no steering actuator (S selects
+  it; nothing for the differential drive). Breaking the loop at the plant input cuts the
+  wire from a to the plant only: the controller still predicts from p.
+Modes the torques cannot move (the heading and the lateral position of a robot at rest) are
+integrators on the unit circle that no controller stabilises locally; they are removed from
+the plant first (its controllable subspace, invariant under every part-period map).
+
+A latency tau = n T + f (0 <= f < T) on every input at once has the exact discrete model
+(the modified z-transform): during period j the plant sees a_{j-n-1} for f, then a_{j-n}:
+    xp+ = Phi(T) xp + Phi(T - f) Gamma(f) a_{j-n-1} + Gamma(T - f) a_{j-n}
+with Phi(h) = e^{Ac h}, Gamma(h) = int_0^h e^{Ac s} ds Bc (``closed_loop_matrix``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import orth
+
+from toolbox.mpc.condense import CondensedQp
+from toolbox.mpc.ocp import Ocp
+
+if TYPE_CHECKING:
+    from toolbox.design.schema import Design
+
+EPSILON = 1e-6
+FINE_SUBSTEPS = 64  # RK4 substeps of the plant's part-period maps: error ~ (T/64)^4
+INVARIANCE_TOL = 1e-7  # the removed integrators must stay unreachable at every part period
+
+
+def feedback_gain(ocp: Ocp, x_star: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """K (nu x nx): d u_0 / d x0 of the unconstrained RTI QP at the rest point ``x_star``."""
+    cq = CondensedQp(ocp)
+    theta = cq.theta()
+    w_star = ocp.initial_guess(x_star)
+    data = cq.data
+
+    def first_input(x0: np.ndarray) -> np.ndarray:
+        h, g = (np.array(v) for v in data(w_star, x0, ref, theta)[:2])
+        du = -np.linalg.solve(h, g.ravel())
+        return du[:ocp.nu]
+
+    k = np.zeros((ocp.nu, ocp.nx))
+    for i in range(ocp.nx):
+        e = np.zeros(ocp.nx)
+        e[i] = EPSILON
+        k[:, i] = (first_input(x_star + e) - first_input(x_star - e)) / (2 * EPSILON)
+    return k
+
+
+def plant_jacobians(ocp: Ocp, x_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the prediction model over one period at (x_star, u = 0)."""
+    x = ca.SX.sym("x", ocp.nx)
+    u = ca.SX.sym("u", ocp.nu)
+    f = ocp.step(x, u)
+    jac = ca.Function("plant_jacobians", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)])
+    a, b = jac(x_star, np.zeros(ocp.nu))
+    return np.array(a), np.array(b)
+
+
+def physical_states(ocp: Ocp) -> tuple[list[int], list[int]]:
+    """(indices of the prediction's states that are the robot's, indices that are the
+    controller's memory): the Ackermann delta_prev is memory unless an actuator holds it."""
+    if ocp.kind == "ackermann" and ocp.has_previous_steering and not ocp.nominal.actuated:
+        return [0, 1, 2, 3], [4]
+    return list(range(ocp.nx)), []
+
+
+@dataclass(frozen=True)
+class MpcLinear:
+    """The linearised MPC loop: plant (``split``) and controller (module docstring)."""
+
+    k: np.ndarray           # nu x nx: u = K x_hat
+    a_pred: np.ndarray      # nx x nx: the prediction's Jacobians over T (compute delay)
+    b_pred: np.ndarray      # nx x nu
+    phys: tuple[int, ...]   # prediction states that are the plant's
+    memory: tuple[int, ...]  # prediction states that are the controller's memory
+    basis: np.ndarray       # n_phys x nr: the plant's controllable subspace
+    period: float           # s
+    delay: bool             # settings.compute_delay
+    jac: ca.Function = dataclasses.field(repr=False)  # (h) -> (dF/dx, dF/du) over h
+    x_star: np.ndarray = dataclasses.field(repr=False)
+
+    @property
+    def nu(self) -> int:
+        return self.k.shape[0]
+
+    def split(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi(h), Gamma(h)) of the plant in the reduced coordinates, 0 <= h <= T."""
+        if h <= 0.0:
+            return np.eye(self.basis.shape[1]), np.zeros((self.basis.shape[1], self.nu))
+        a, b = (np.array(v) for v in self.jac(self.x_star, np.zeros(self.nu), h))
+        ix = list(self.phys)
+        a, b = a[np.ix_(ix, ix)], b[ix, :]
+        v = self.basis
+        return v.T @ a @ v, v.T @ b
+
+    @cached_property
+    def plant(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of the reduced plant over one period."""
+        return self.split(self.period)
+
+    @cached_property
+    def controller(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Ac, Bc, Cc, Dc): controller states c+ = Ac c + Bc xr, applied a = Cc c + Dc xr,
+        from the reduced plant state xr (module docstring)."""
+        nx, nu = self.k.shape[1], self.nu
+        e_p = np.zeros((nx, len(self.phys)))
+        e_p[list(self.phys), range(len(self.phys))] = 1.0
+        e_p = e_p @ self.basis
+        e_m = np.zeros((nx, len(self.memory)))
+        e_m[list(self.memory), range(len(self.memory))] = 1.0
+        s = np.zeros((len(self.memory), nu))
+        if self.memory:
+            s[0, 1] = 1.0  # the memory is the steering (Ackermann's delta_prev)
+        k = self.k
+        nm = len(self.memory)
+        if not self.delay:
+            ac, bc = s @ k @ e_m, s @ k @ e_p
+            return ac, bc, k @ e_m, k @ e_p
+        # states c = (p, m)
+        ka, kb = k @ self.a_pred, k @ self.b_pred
+        ac = np.block([[kb, ka @ e_m], [s, np.zeros((nm, nm))]])
+        bc = np.vstack([ka @ e_p, np.zeros((nm, e_p.shape[1]))])
+        cc = np.hstack([np.eye(nu), np.zeros((nu, nm))])
+        return ac, bc, cc, np.zeros((nu, e_p.shape[1]))
+
+    def broken(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, C, D) of the loop broken at the plant input, e -> y = -a (closes e = -y)."""
+        a, b = self.plant
+        ac, bc, cc, dc = self.controller
+        nr, nc = a.shape[0], ac.shape[0]
+        big_a = np.block([[a, np.zeros((nr, nc))], [bc, ac]])
+        big_b = np.vstack([b, np.zeros((nc, self.nu))])
+        big_c = -np.hstack([dc, cc])
+        return big_a, big_b, big_c, np.zeros((self.nu, self.nu))
+
+    def closed_loop_matrix(self, latency: float = 0.0) -> np.ndarray:
+        """The closed loop's state matrix with ``latency`` [s] on every input at once
+        (exact for the sampled-data loop, module docstring): states (xr, c, a_{j-1}, ...,
+        a_{j-n-1})."""
+        t = self.period
+        n = int(np.floor(latency / t))
+        f = latency - n * t
+        if f > t * (1 - 1e-12):  # rounding: f = T is the next whole period
+            n, f = n + 1, 0.0
+        a, _ = self.plant
+        phi_rest, gam_rest = self.split(t - f)
+        _, gam_f = self.split(f)
+        g0, g1 = gam_rest, phi_rest @ gam_f  # a_{j-n} for T - f, a_{j-n-1} for f
+        ac, bc, cc, dc = self.controller
+        nr, nc, nu = a.shape[0], ac.shape[0], self.nu
+        nb = n + 1  # buffer a_{j-1} .. a_{j-n-1}
+        size = nr + nc + nb * nu
+        m = np.zeros((size, size))
+        now = np.zeros((nu, size))  # a_j as a row block of the state
+        now[:, :nr], now[:, nr:nr + nc] = dc, cc
+
+        def past(i: int) -> np.ndarray:  # a_{j-i}
+            if i == 0:
+                return now
+            row = np.zeros((nu, size))
+            start = nr + nc + (i - 1) * nu
+            row[:, start:start + nu] = np.eye(nu)
+            return row
+
+        m[:nr, :nr] = a
+        m[:nr] += g0 @ past(n) + g1 @ past(n + 1)
+        m[nr:nr + nc, :nr], m[nr:nr + nc, nr:nr + nc] = bc, ac
+        m[nr + nc:nr + nc + nu] = now
+        for i in range(1, nb):
+            m[nr + nc + i * nu: nr + nc + (i + 1) * nu] = past(i)
+        return m
+
+    def spectral_radius(self, latency: float = 0.0) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.closed_loop_matrix(latency)))))
+
+
+def target_of(design: Design) -> tuple[float, float]:
+    ref = design.reference
+    if hasattr(ref, "points"):
+        return ref.points[-1]
+    return ref.target
+
+
+def linearise(design: Design, heading: float = 0.0) -> MpcLinear:
+    """The design's MPC loop linearised at its target with heading [rad] (module docstring)."""
+    settings = design.mpc
+    ocp = Ocp(design.robot.nominal, settings)
+    tx, ty = target_of(design)
+    x_star = np.zeros(ocp.nx)
+    x_star[:3] = (tx, ty, heading)
+    ref = np.tile([tx, ty, 0.0], ocp.horizon + 1)
+    k = feedback_gain(ocp, x_star, ref)
+    a_pred, b_pred = plant_jacobians(ocp, x_star)
+    fine = Ocp(design.robot.nominal, dataclasses.replace(settings, substeps=FINE_SUBSTEPS))
+    x, u, h = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("h")
+    nxt = fine.model_step(x, u, fine.param_vector(), h)
+    jac = ca.Function("plant_split", [x, u, h], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
+    phys, memory = physical_states(ocp)
+    a_full, b_full = (np.array(v) for v in jac(x_star, np.zeros(ocp.nu), settings.period))
+    ap, bp = a_full[np.ix_(phys, phys)], b_full[phys, :]
+    # what the controller reads of the plant, with and without its prediction
+    reads = np.vstack([k[:, phys], (k @ a_pred)[:, phys]])
+    reachable, basis = loop_basis(ap, bp, reads)
+    lin = MpcLinear(k, a_pred, b_pred, tuple(phys), tuple(memory), basis, settings.period,
+                    settings.compute_delay, jac, x_star)
+    _check_invariance(lin, reachable)
+    return lin
+
+
+def loop_basis(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(reachable, kept): orthonormal bases of the controllable subspace of (a, b) and of
+    the part of it that ``c`` (what the controller reads) observes: a Kalman decomposition
+    by orthonormal projections."""
+    n = a.shape[0]
+    ctrb = np.hstack([np.linalg.matrix_power(a, i) @ b for i in range(n)])
+    v = orth(ctrb, rcond=tol)
+    av, cv = v.T @ a @ v, c @ v
+    obsv = np.vstack([cv @ np.linalg.matrix_power(av, i) for i in range(av.shape[0])])
+    w = orth(obsv.T, rcond=tol)
+    return v, v @ w
+
+
+def _check_invariance(lin: MpcLinear, v: np.ndarray) -> None:
+    """The removed modes must stay out of the loop at part periods too (else the reduction
+    would be wrong for a latency): at T/3 and 2T/3, the reachable subspace ``v`` stays
+    invariant and holds every input's effect, and the unseen modes inside it stay unseen
+    (they do not feed the kept coordinates); relative to the maps' size."""
+    keep = lin.basis
+    out_v = np.eye(v.shape[0]) - v @ v.T
+    unseen = orth(v - keep @ (keep.T @ v)) if keep.shape[1] < v.shape[1] else None
+    ix = list(lin.phys)
+    for h in (lin.period / 3, 2 * lin.period / 3):
+        a, b = (np.array(m) for m in lin.jac(lin.x_star, np.zeros(lin.nu), h))
+        a, b = a[np.ix_(ix, ix)], b[ix, :]
+        tol = INVARIANCE_TOL * max(1.0, float(np.abs(a).max()), float(np.abs(b).max()))
+        bad = [np.abs(out_v @ a @ v).max(), np.abs(out_v @ b).max()]
+        if unseen is not None:
+            bad.append(np.abs(keep.T @ a @ unseen).max())
+        if max(bad) > tol:
+            raise ValueError("the MPC's linearised plant: the modes removed at the period "
+                             f"act at part of it ({max(bad):.3g}); the latency model needs "
+                             "them")
+
+SCAN_STEPS_PER_PERIOD = 40  # the latency scan's resolution before the bisection, T/40
+SCAN_PERIODS = 200          # no crossing within 200 periods: the loop tolerates any latency
+
+
+def common_delay_margin(lin: MpcLinear, base: float = 0.0, xtol: float = 1e-9) -> float:
+    """The smallest extra latency [s] on every input at once that puts a closed-loop pole
+    on (or outside) the unit circle, on top of ``base`` [s]: a scan of the spectral radius
+    at T/40, then bisection to ``xtol``. 0 when the loop is unstable without it; inf when
+    no crossing is found within ``SCAN_PERIODS`` periods."""
+    from scipy.optimize import brentq
+
+    def excess(tau: float) -> float:
+        return lin.spectral_radius(base + tau) - 1.0
+
+    if excess(0.0) >= 0.0:
+        return 0.0
+    step = lin.period / SCAN_STEPS_PER_PERIOD
+    lo = 0.0
+    for i in range(1, SCAN_STEPS_PER_PERIOD * SCAN_PERIODS + 1):
+        hi = i * step
+        if excess(hi) >= 0.0:
+            return float(brentq(excess, lo, hi, xtol=xtol))
+        lo = hi
+    return float("inf")
