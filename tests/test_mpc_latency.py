@@ -1,0 +1,313 @@
+"""The MPC's local loop broken at the plant input, its common delay margin and latency budget,
+and the simulated latency (issue 21).
+
+Oracles: the closed-loop poles of the nonlinear closed-loop map (plant and QP solve composed,
+differentiated by central differences), closed-loop poles at a margin's boundary, a lifted
+sub-sampled loop with a shift-register latency (no modified z-transform) for the common delay
+margin, and the nonlinear MPC simulation on both sides of the latency budget."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolbox.analysis.margins import margins
+from toolbox.analysis.mpc_linear import FINE_SUBSTEPS, common_delay_margin, linearise
+from toolbox.analysis.mpc_margins import broken_loop
+from toolbox.design import load_design
+from toolbox.errors import DesignError
+from toolbox.mpc.condense import CondensedQp
+from toolbox.mpc.ocp import Ocp
+from toolbox.sim.references import PointReference
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = ROOT / "designs" / "robots"
+
+
+def _design(name: str, delay: bool, **mpc):
+    d = load_design(ROBOTS / f"{name}.toml")
+    return dataclasses.replace(d, compute_delay="period" if delay else "none",
+                               mpc=dataclasses.replace(d.mpc, compute_delay=delay, jit=False,
+                                                       **mpc))
+
+
+def _far_robot(delay: bool):
+    """The Jackal made into a robot far from it: 6x the mass and inertia, half the wheel
+    radius, 3x the frictions, a 60 ms MPC period on a 15 ms loop."""
+    d = load_design(ROBOTS / "clearpath_jackal.toml")
+
+    def scale(p):
+        return dataclasses.replace(p, mass=6 * p.mass, inertia=6 * p.inertia,
+                                   lin_friction=3 * p.lin_friction,
+                                   ang_friction=3 * p.ang_friction,
+                                   traction_radius_left=0.049, traction_radius_right=0.049,
+                                   encoder_radius_left=0.049, encoder_radius_right=0.049)
+
+    robot = dataclasses.replace(d.robot, nominal=scale(d.robot.nominal),
+                                true=scale(d.robot.true))
+    sim = dataclasses.replace(d.simulation, dt=0.015)
+    return dataclasses.replace(d, robot=robot, simulation=sim,
+                               compute_delay="period" if delay else "none",
+                               mpc=dataclasses.replace(d.mpc, period=0.06, compute_delay=delay,
+                                                       jit=False))
+
+
+CASES = [("clearpath_jackal", False), ("clearpath_jackal", True),
+         ("mit_racecar", False), ("mit_racecar", True)]
+
+
+# ---- the broken loop closes to the full closed loop --------------------------------------------
+def _full_closed_loop(design) -> tuple[np.ndarray, int]:
+    """Jacobian of the nonlinear closed-loop map over one period at rest on the target:
+    state (plant states, pending command with compute delay, remembered steering where the
+    prediction carries it); the plant is the nominal model (RK4, 64 substeps), the
+    controller the unconstrained RTI QP solved at the (predicted) state. Returns (J, number
+    of plant states)."""
+    s = design.mpc
+    ocp = Ocp(design.robot.nominal, s)
+    fine = Ocp(design.robot.nominal, dataclasses.replace(s, substeps=FINE_SUBSTEPS))
+    tx, ty = design.reference.points[-1] if hasattr(design.reference, "points") \
+        else design.reference.target
+    x_star = np.zeros(ocp.nx)
+    x_star[:2] = (tx, ty)
+    ref = np.tile([tx, ty, 0.0], ocp.horizon + 1)
+    cq = CondensedQp(ocp)
+    theta, w_star = cq.theta(), ocp.initial_guess(x_star)
+
+    def first_input(x0):
+        h, g = (np.array(v) for v in cq.data(w_star, x0, ref, theta)[:2])
+        return -np.linalg.solve(h, g.ravel())[:2]
+
+    memory = ocp.kind == "ackermann" and ocp.has_previous_steering and \
+        not ocp.nominal.actuated
+    n_phys = 4 if memory else ocp.nx
+    step = fine.step
+
+    def next_state(z):
+        xp = z[:n_phys]
+        i = n_phys
+        p = None
+        if s.compute_delay:
+            p, i = z[i:i + 2], i + 2
+        m = z[i:i + 1] if memory else np.zeros(0)
+        x_meas = np.concatenate([xp, m])
+        if p is None:  # no delay: solve now, apply now
+            u = first_input(x_meas)
+            applied = u
+        else:  # solve from the state predicted under the pending command, apply it
+            u = first_input(np.asarray(ocp.step(x_meas, p)).ravel())
+            applied = p
+        full = np.concatenate([xp, applied[1:2]]) if memory else xp
+        xp_next = np.asarray(step(full, applied)).ravel()[:n_phys]
+        out = [xp_next]
+        if p is not None:
+            out.append(u)
+        if memory:
+            out.append(applied[1:2])
+        return np.concatenate(out)
+
+    z0 = np.concatenate([x_star[:n_phys], np.zeros(2 if s.compute_delay else 0),
+                         np.zeros(1 if memory else 0)])
+    n = z0.size
+    jac = np.zeros((n, n))
+    eps = 1e-6
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = eps
+        jac[:, j] = (next_state(z0 + e) - next_state(z0 - e)) / (2 * eps)
+    return jac, n_phys
+
+
+@pytest.mark.parametrize(("name", "delay"), CASES)
+def test_broken_loop_closes_to_the_full_linearised_closed_loop(name, delay):
+    """Every pole of the broken loop closed (e = -y) is a pole of the full closed loop; the
+    full loop's other poles are the removed ones: integrators at 1 (heading, lateral
+    position) or controller modes the plant input does not see (kept by the latency
+    model). Tolerance 1e-5: central differences of 1e-6 on the QP solve."""
+    design = _design(name, delay)
+    lin = linearise(design, 0.0)
+    loop = broken_loop(lin)
+    closed = np.linalg.eigvals(loop.a - loop.b @ loop.c)
+    # the latency model's closed loop at zero latency keeps the controller's own modes too
+    kept = np.linalg.eigvals(lin.closed_loop_matrix(0.0))
+    jac, _ = _full_closed_loop(design)
+    full = list(np.linalg.eigvals(jac))
+    for pole in closed:
+        i = int(np.argmin([abs(pole - q) for q in full]))
+        assert abs(pole - full[i]) < 1e-5, (pole, full)
+        full.pop(i)
+    # what is left: the unseen integrators at 1, and modes of the controller that the plant
+    # input does not see (the remembered steering at rest), which the latency model keeps
+    for q in full:
+        assert abs(q - 1) < 1e-6 or np.min(np.abs(kept - q)) < 1e-5, (q, kept)
+
+
+@pytest.mark.parametrize(("name", "delay"), CASES)
+def test_margins_change_with_the_compute_delay_and_hold_at_their_boundary(name, delay):
+    """Gain margin: the channel's gain times 10^(GM/20) puts a closed-loop pole on the unit
+    circle (1e-6). Delay margin: at the crossover, L(e^{jwT}) e^{-jw DM} = -1 (1e-6); the
+    margins with and without the compute delay differ (they include it)."""
+    design = _design(name, delay)
+    loop = broken_loop(linearise(design, 0.0))
+    other = broken_loop(linearise(_design(name, not delay), 0.0))
+    for keep, close in ((0, 1), (1, 0)):
+        view = loop.close_channel(keep, close)
+        if not np.any(np.abs(view.c) > 1e-12):
+            continue  # the steering does nothing at rest
+        m = margins(view)
+        m_other = margins(other.close_channel(keep, close))
+        assert abs(m.delay_margin_s - m_other.delay_margin_s) > 1e-4
+        if math.isfinite(m.gain_margin):
+            k = np.eye(2)
+            k[keep, keep] = m.gain_margin
+            rho = max(abs(np.linalg.eigvals(loop.a - loop.b @ k @ loop.c)))
+            assert rho == pytest.approx(1.0, abs=1e-6)
+        # every crossover's delay turns its point onto -1; the margin is the smallest
+        assert m.delay_margin_s == pytest.approx(min(m.delay_margins_s))
+        for w, dm in zip(m.gain_crossovers, m.delay_margins_s, strict=True):
+            z = np.exp(1j * w * view.dt)
+            ell = (view.c @ np.linalg.solve(z * np.eye(view.a.shape[0]) - view.a, view.b)
+                   + view.d)[0, 0]
+            assert abs(ell) == pytest.approx(1.0, abs=1e-6)
+            assert ell * np.exp(-1j * w * dm) == pytest.approx(-1.0, abs=1e-6)
+
+
+# ---- the common delay margin against a lifted loop -----------------------------------------
+def _lifted_radius(lin, k: int, m: int) -> float:
+    """Spectral radius of the loop over one period built from m substeps of T/m with a
+    shift register on the commands, latency k T/m: no modified z-transform. The register
+    holds q = k + 1 commands; the plant takes its head each substep, it shifts by one, its
+    tail holds the newest command, reloaded at each sample (so it reaches the head after k
+    substeps)."""
+    q = k + 1
+    phi, gam = lin.split(lin.period / m)
+    ac, bc, cc, dc = lin.controller
+    nr, nc, nu = phi.shape[0], ac.shape[0], lin.nu
+    nd = q * nu
+    size = nr + nc + nd
+    # sample: controller update; the new command enters the register's tail
+    sample = np.eye(size)
+    sample[nr:nr + nc, :nr], sample[nr:nr + nc, nr:nr + nc] = bc, ac
+    sub = np.zeros((size, size))
+    sub[nr:nr + nc, nr:nr + nc] = np.eye(nc)
+    sub[:nr, :nr] = phi
+    # plant input this substep: register head; register shifts by one, tail holds
+    sub[:nr, nr + nc:nr + nc + nu] = gam
+    for i in range(q - 1):
+        rows = slice(nr + nc + i * nu, nr + nc + (i + 1) * nu)
+        sub[rows, nr + nc + (i + 1) * nu: nr + nc + (i + 2) * nu] = np.eye(nu)
+    tail = slice(nr + nc + (q - 1) * nu, nr + nc + q * nu)
+    sub[tail, tail] = np.eye(nu)  # the held command stays until the next sample
+    # at the sample the controller's output (from the state before the update) enters the tail
+    load = np.eye(size)
+    load[tail, :] = 0.0
+    load[tail, :nr], load[tail, nr:nr + nc] = dc, cc
+    period = np.linalg.matrix_power(sub, m) @ sample @ load
+    return float(max(abs(np.linalg.eigvals(period))))
+
+
+@pytest.mark.parametrize(("name", "delay"), [*CASES[:3], ("far", True)])
+def test_common_delay_margin_against_a_lifted_loop(name, delay):
+    """The lifted loop (m = 100 substeps, latency in whole substeps) is stable one substep
+    below the common delay margin and unstable one substep above: the margin is exact to
+    the substep T/100."""
+    design = _far_robot(delay) if name == "far" else _design(name, delay)
+    lin = linearise(design, 0.0)
+    tau = common_delay_margin(lin)
+    assert lin.spectral_radius(tau) == pytest.approx(1.0, abs=1e-7)
+    m = 100
+    h = lin.period / m
+    q_in, q_out = math.floor(tau / h), math.ceil(tau / h)
+    assert _lifted_radius(lin, q_in, m) < 1.0 < _lifted_radius(lin, q_out, m)
+
+
+# ---- the simulation confirms the budget ---------------------------------------------------------
+def _growth(design, latency: float) -> float:
+    """Peak |v| in the last 5 s over the peak in 5-10 s of the nonlinear MPC run from rest
+    1 cm behind the target (the speed mode: the critical one, see the test), ideal
+    encoders (their quantisation would add a limit cycle of a few ticks)."""
+    from toolbox.mpc.run import simulate_mpc
+
+    start = design.simulation.start
+    dt = design.simulation.dt
+    duration = round(25.0 / dt) * dt
+    de = dataclasses.replace(
+        design, reference=PointReference((start[0] + 0.01, start[1])),
+        simulation=dataclasses.replace(design.simulation, latency=latency, duration=duration,
+                                       start=(start[0], start[1], 0.0)))
+    r = simulate_mpc(de, encoder_mode="ideal")
+    t, v = np.asarray(r["t"]), np.asarray(r["v"])
+    early = np.abs(v[(t >= 5) & (t < 10)]).max()
+    late = np.abs(v[t >= t[-1] - 5]).max()
+    return float(late / early)
+
+
+@pytest.mark.parametrize(("name", "delay"), [*CASES, ("far", False), ("far", True)])
+def test_latency_budget_confirmed_by_simulation(name, delay):
+    """budget - 1 ms: the speed oscillation decays (late peak < half the early one);
+    budget + 1 ms: it grows (late peak > the early one)."""
+    design = _far_robot(delay) if name == "far" else _design(name, delay)
+    lin = linearise(design, 0.0)
+    budget = common_delay_margin(lin)
+    # the critical mode at the boundary is the speed mode the test excites
+    vals, vecs = np.linalg.eig(lin.closed_loop_matrix(budget + 1e-3))
+    i = int(np.argmax(abs(vals)))
+    plant = lin.basis @ vecs[:lin.basis.shape[1], i]
+    assert abs(plant[3]) > 10 * abs(plant[4]) if len(plant) > 4 else True
+    assert _growth(design, budget - 1e-3) < 0.5
+    assert _growth(design, budget + 1e-3) > 1.0
+
+
+# ---- the simulated latency -----------------------------------------------------------------------
+def test_latency_of_whole_steps_is_the_delay_buffer_and_continuous_between():
+    """Latency k dt equals the compute delay buffer of k steps (bit for bit up to 1e-12);
+    a latency just past k dt tends to it (split step of length 1e-9 s) and one just short
+    of (k+1) dt to k + 1 steps."""
+    from toolbox.sim.simulator import simulate
+
+    d = load_design(ROBOTS / "clearpath_jackal.toml")
+    d = dataclasses.replace(d, compute_delay="none",
+                            simulation=dataclasses.replace(d.simulation, duration=2.0))
+    dt = d.simulation.dt
+
+    def run(**changes):
+        return np.asarray(simulate(d.closed_loop(**changes), 2.0)["x"])
+
+    two = run(delay_steps=2)
+    three = run(delay_steps=3)
+    np.testing.assert_allclose(run(latency=2 * dt), two, atol=1e-12)
+    np.testing.assert_allclose(run(latency=2 * dt + 1e-7), two, atol=1e-5)
+    np.testing.assert_allclose(run(latency=3 * dt - 1e-7), three, atol=1e-5)
+    mid = run(latency=2.5 * dt)
+    assert np.abs(mid - two).max() > 1e-4 and np.abs(mid - three).max() > 1e-4
+
+
+@pytest.mark.parametrize(("literal", "rule"), [("-0.01", "must be >= 0"),
+                                               ('"1 ms"', "must be a number"),
+                                               ("inf", "must be a finite number"),
+                                               ("2.5", "must be <= 2")])  # 100 steps of 20 ms
+def test_latency_key_is_validated(tmp_path, literal, rule):
+    """One line naming the file and simulation.latency, and the rule broken."""
+    text = (ROBOTS / "clearpath_jackal.toml").read_text()
+    text = text.replace("duration = 30.0   # s", f"duration = 30.0\nlatency = {literal}")
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(DesignError) as err:
+        load_design(path)
+    msg = str(err.value)
+    assert "simulation.latency" in msg and rule in msg and "bad.toml" in msg
+    assert "\n" not in msg
+
+
+def test_a_latency_loads_and_reaches_the_loop(tmp_path):
+    text = (ROBOTS / "clearpath_jackal.toml").read_text()
+    path = tmp_path / "late.toml"
+    path.write_text(text.replace("duration = 30.0   # s", "duration = 30.0\nlatency = 0.013"))
+    d = load_design(path)
+    assert d.simulation.latency == 0.013 and d.closed_loop().latency == 0.013
+
+
