@@ -8,9 +8,9 @@ Gauss-Newton step from any nearby guess lands on the optimum to second order.
 
 The loop has two parts, kept apart so that it can be broken where the real loop is:
 - the plant: the robot's physical states xp (the prediction's states without the
-  controller's memory) over one period T, input a (the applied command, held); exact (RK4
-  of ``FINE_SUBSTEPS`` substeps, 1e-10 relative), and over any part h of a period, which a
-  latency needs (``split``);
+  controller's memory), the nominal model's right-hand side linearised (Ac, Bc), held over
+  one period T (input a, the applied command) and over any part h of it, which a latency
+  needs: exact ZOH maps by matrix exponential (``split``);
 - the controller, with its own memory as internal states (``settings.compute_delay``):
   none:   x_hat = [xp; m],                      u = K x_hat,  a = u,  m+ = S a
   period: x_hat = F([xp; m], p) (predicted),    u = K x_hat,  a = p,  p+ = u,  m+ = S p
@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import orth
+from scipy.linalg import expm, orth
 
 from toolbox.mpc.condense import CondensedQp
 from toolbox.mpc.ocp import Ocp
@@ -47,7 +47,6 @@ if TYPE_CHECKING:
     from toolbox.design.schema import Design
 
 EPSILON = 1e-6
-FINE_SUBSTEPS = 64  # RK4 substeps of the plant's part-period maps: error ~ (T/64)^4
 INVARIANCE_TOL = 1e-7  # the removed integrators must stay unreachable at every part period
 
 
@@ -101,22 +100,22 @@ class MpcLinear:
     basis: np.ndarray       # n_phys x nr: the plant's controllable subspace
     period: float           # s
     delay: bool             # settings.compute_delay
-    jac: ca.Function = dataclasses.field(repr=False)  # (h) -> (dF/dx, dF/du) over h
-    x_star: np.ndarray = dataclasses.field(repr=False)
+    ac: np.ndarray = dataclasses.field(repr=False)  # continuous Jacobians of the plant,
+    bc: np.ndarray = dataclasses.field(repr=False)  # physical states only
 
     @property
     def nu(self) -> int:
         return self.k.shape[0]
 
     def split(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """(Phi(h), Gamma(h)) of the plant in the reduced coordinates, 0 <= h <= T."""
-        if h <= 0.0:
-            return np.eye(self.basis.shape[1]), np.zeros((self.basis.shape[1], self.nu))
-        a, b = (np.array(v) for v in self.jac(self.x_star, np.zeros(self.nu), h))
-        ix = list(self.phys)
-        a, b = a[np.ix_(ix, ix)], b[ix, :]
+        """(Phi(h), Gamma(h)) of the plant in the reduced coordinates, 0 <= h <= T: the
+        exponential of [[Ac, Bc], [0, 0]] h (the ZOH's exact discretisation)."""
+        n, nu = self.ac.shape[0], self.nu
+        big = np.zeros((n + nu, n + nu))
+        big[:n, :n], big[:n, n:] = self.ac, self.bc
+        e = expm(big * h)
         v = self.basis
-        return v.T @ a @ v, v.T @ b
+        return v.T @ e[:n, :n] @ v, v.T @ e[:n, n:]
 
     @cached_property
     def plant(self) -> tuple[np.ndarray, np.ndarray]:
@@ -216,20 +215,30 @@ def linearise(design: Design, heading: float = 0.0) -> MpcLinear:
     ref = np.tile([tx, ty, 0.0], ocp.horizon + 1)
     k = feedback_gain(ocp, x_star, ref)
     a_pred, b_pred = plant_jacobians(ocp, x_star)
-    fine = Ocp(design.robot.nominal, dataclasses.replace(settings, substeps=FINE_SUBSTEPS))
-    x, u, h = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("h")
-    nxt = fine.model_step(x, u, fine.param_vector(), h)
-    jac = ca.Function("plant_split", [x, u, h], [ca.jacobian(nxt, x), ca.jacobian(nxt, u)])
     phys, memory = physical_states(ocp)
-    a_full, b_full = (np.array(v) for v in jac(x_star, np.zeros(ocp.nu), settings.period))
-    ap, bp = a_full[np.ix_(phys, phys)], b_full[phys, :]
+    ac, bc = continuous_jacobians(ocp, x_star)
+    ac, bc = ac[np.ix_(phys, phys)], bc[phys, :]
+    ap = expm(ac * settings.period)
+    bp = expm(np.block([[ac, bc], [np.zeros((ocp.nu, len(phys) + ocp.nu))]])
+              * settings.period)[:len(phys), len(phys):]
     # what the controller reads of the plant, with and without its prediction
     reads = np.vstack([k[:, phys], (k @ a_pred)[:, phys]])
     reachable, basis = loop_basis(ap, bp, reads)
     lin = MpcLinear(k, a_pred, b_pred, tuple(phys), tuple(memory), basis, settings.period,
-                    settings.compute_delay, jac, x_star)
+                    settings.compute_delay, ac, bc)
     _check_invariance(lin, reachable)
     return lin
+
+
+def continuous_jacobians(ocp: Ocp, x_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Ac, Bc): the Jacobians of the prediction model's right-hand side at (x_star, 0),
+    as d/dh of one RK4 step at h = 0 (which is the right-hand side itself, exactly)."""
+    one = Ocp(ocp.nominal, dataclasses.replace(ocp.settings, substeps=1))
+    x, u, h = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu), ca.SX.sym("h")
+    rate = ca.jacobian(one.model_step(x, u, one.param_vector(), h), h)
+    fn = ca.Function("rhs_jacobians", [x, u, h], [ca.jacobian(rate, x), ca.jacobian(rate, u)])
+    a, b = fn(x_star, np.zeros(ocp.nu), 0.0)
+    return np.array(a), np.array(b)
 
 
 def loop_basis(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
@@ -247,25 +256,21 @@ def loop_basis(a: np.ndarray, b: np.ndarray, c: np.ndarray, tol: float = 1e-9
 
 
 def _check_invariance(lin: MpcLinear, v: np.ndarray) -> None:
-    """The removed modes must stay out of the loop at part periods too (else the reduction
-    would be wrong for a latency): at T/3 and 2T/3, the reachable subspace ``v`` stays
-    invariant and holds every input's effect, and the unseen modes inside it stay unseen
-    (they do not feed the kept coordinates); relative to the maps' size."""
+    """The removed modes must stay out of the loop in continuous time too (else the
+    reduction would be wrong for a latency, which splits the period): the reachable
+    subspace ``v`` is Ac-invariant and holds Bc, and the unseen modes inside it do not feed
+    the kept coordinates; relative to the Jacobians' size."""
     keep = lin.basis
     out_v = np.eye(v.shape[0]) - v @ v.T
-    unseen = orth(v - keep @ (keep.T @ v)) if keep.shape[1] < v.shape[1] else None
-    ix = list(lin.phys)
-    for h in (lin.period / 3, 2 * lin.period / 3):
-        a, b = (np.array(m) for m in lin.jac(lin.x_star, np.zeros(lin.nu), h))
-        a, b = a[np.ix_(ix, ix)], b[ix, :]
-        tol = INVARIANCE_TOL * max(1.0, float(np.abs(a).max()), float(np.abs(b).max()))
-        bad = [np.abs(out_v @ a @ v).max(), np.abs(out_v @ b).max()]
-        if unseen is not None:
-            bad.append(np.abs(keep.T @ a @ unseen).max())
-        if max(bad) > tol:
-            raise ValueError("the MPC's linearised plant: the modes removed at the period "
-                             f"act at part of it ({max(bad):.3g}); the latency model needs "
-                             "them")
+    a, b = lin.ac, lin.bc
+    tol = INVARIANCE_TOL * max(1.0, float(np.abs(a).max()), float(np.abs(b).max()))
+    bad = [np.abs(out_v @ a @ v).max(initial=0.0), np.abs(out_v @ b).max(initial=0.0)]
+    if keep.shape[1] < v.shape[1]:
+        unseen = orth(v - keep @ (keep.T @ v))
+        bad.append(np.abs(keep.T @ a @ unseen).max(initial=0.0))
+    if max(bad) > tol:
+        raise ValueError("the MPC's linearised plant: the modes removed at the period act "
+                         f"inside it ({max(bad):.3g}); the latency model needs them")
 
 SCAN_STEPS_PER_PERIOD = 40  # the latency scan's resolution before the bisection, T/40
 SCAN_PERIODS = 200          # no crossing within 200 periods: the loop tolerates any latency
@@ -276,7 +281,6 @@ def common_delay_margin(lin: MpcLinear, base: float = 0.0, xtol: float = 1e-9) -
     on (or outside) the unit circle, on top of ``base`` [s]: a scan of the spectral radius
     at T/40, then bisection to ``xtol``. 0 when the loop is unstable without it; inf when
     no crossing is found within ``SCAN_PERIODS`` periods."""
-    from scipy.optimize import brentq
 
     def excess(tau: float) -> float:
         return lin.spectral_radius(base + tau) - 1.0
@@ -288,6 +292,9 @@ def common_delay_margin(lin: MpcLinear, base: float = 0.0, xtol: float = 1e-9) -
     for i in range(1, SCAN_STEPS_PER_PERIOD * SCAN_PERIODS + 1):
         hi = i * step
         if excess(hi) >= 0.0:
-            return float(brentq(excess, lo, hi, xtol=xtol))
+            while hi - lo > xtol:  # the bracket holds stable lo, unstable hi
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if excess(mid) < 0.0 else (lo, mid)
+            return 0.5 * (lo + hi)
         lo = hi
     return float("inf")
