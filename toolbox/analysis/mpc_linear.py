@@ -266,7 +266,9 @@ def _check_invariance(lin: MpcLinear, v: np.ndarray) -> None:
     tol = INVARIANCE_TOL * max(1.0, float(np.abs(a).max()), float(np.abs(b).max()))
     bad = [np.abs(out_v @ a @ v).max(initial=0.0), np.abs(out_v @ b).max(initial=0.0)]
     if keep.shape[1] < v.shape[1]:
-        unseen = orth(v - keep @ (keep.T @ v))
+        # the complement of keep inside v: its leading directions, as many as removed
+        u, _, _ = np.linalg.svd(v - keep @ (keep.T @ v))
+        unseen = u[:, :v.shape[1] - keep.shape[1]]
         bad.append(np.abs(keep.T @ a @ unseen).max(initial=0.0))
     if max(bad) > tol:
         raise ValueError("the MPC's linearised plant: the modes removed at the period act "

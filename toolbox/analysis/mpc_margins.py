@@ -80,7 +80,7 @@ def loop_margins(loop: StateSpaceData, names: tuple[str, str]) -> dict[str, Any]
     out: dict[str, Any] = {}
     for keep, close in ((0, 1), (1, 0)):
         view = loop.close_channel(keep, close)
-        if view.a.shape[0] == 0 or not np.any(np.abs(view.c) > 0):
+        if not _acts(view):
             out[names[keep]] = None  # the channel does nothing here (e.g. steering at rest)
             continue
         out[names[keep]] = margins(view).as_dict()
@@ -88,6 +88,23 @@ def loop_margins(loop: StateSpaceData, names: tuple[str, str]) -> dict[str, Any]
         alpha, _ = mimo_disk_margin(loop)
         out["both (2x2 disk margin)"] = {"disk_margin": alpha}
     return out
+
+
+def _acts(view: StateSpaceData, rtol: float = 1e-9) -> bool:
+    """Whether the SISO loop's transfer is not identically zero: a Markov parameter
+    c a^k b (k < n) above ``rtol`` of |c| |b| (the car's steering at rest moves nothing)."""
+    n = view.a.shape[0]
+    if n == 0:
+        return bool(np.any(np.abs(view.d) > 0))
+    scale = float(np.linalg.norm(view.c) * np.linalg.norm(view.b))
+    if scale == 0.0:
+        return False
+    ak_b = view.b
+    for _ in range(n):
+        if abs(float((view.c @ ak_b)[0, 0])) > rtol * scale:
+            return True
+        ak_b = view.a @ ak_b
+    return False
 
 
 def pid_margins(analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
