@@ -128,8 +128,10 @@ def latency_budget(result: SimulationResult, period: float, common_margin_s: flo
     limit, what = ((period_ms, "period (compute delay: the command waits for the next "
                     "sample)") if compute_delay else (budget, "latency budget"))
     verdict = "n/a"
-    within = bool(worst <= limit)
-    if math.isfinite(worst):
+    within = bool(worst <= limit) and budget > 0
+    if budget <= 0:
+        verdict = "OVER: the linearised loop is unstable without any extra latency"
+    elif math.isfinite(worst):
         verdict = f"max solve {100 * worst / limit:.3g} % of the {what}"
         verdict += ": within" if within else ": OVER"
     return {"budget_ms": budget, "common_delay_margin_ms": budget,

@@ -166,6 +166,10 @@ def local_rows(local: dict) -> list[tuple[str, str]]:
                 out.append((f"local margins {who}, {ch}", metric_text(_nan(ms["disk_margin"]))))
                 continue
             if set(ms) == {"delay_margin_s"}:  # the common delay margin (every input)
+                if ms["delay_margin_s"] == 0:
+                    out.append((f"local margins {who}, {ch}", "unstable (closed loop "
+                                "unstable)"))
+                    continue
                 out.append((f"local margins {who}, {ch}",
                             f"DM {metric_text(_nan(ms['delay_margin_s']))} s (a latency on "
                             "every input at once, sampled-data exact)"))
