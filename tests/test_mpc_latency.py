@@ -334,3 +334,41 @@ def test_a_latency_loads_and_reaches_the_loop(tmp_path):
     assert d.simulation.latency == 0.013 and d.closed_loop().latency == 0.013
 
 
+
+
+def test_compare_rows_print_the_common_margin_and_the_budget():
+    """The table's lines: the common delay margin beside the per-channel ones, the budget in
+    ms with what it is added to, an unstable local loop said as such."""
+    from toolbox.workflows.compare import local_rows
+
+    channel = {"gain_margin_db": 5.0, "phase_margin_deg": 50.0, "delay_margin_s": 0.077,
+               "disk_margin": 0.6, "stable": True}
+    lat = {"budget_ms": 18.81, "solve_median_ms": 1.0, "solve_p99_ms": 2.0,
+           "solve_max_ms": 3.0, "period_ms": 100.0, "compute_delay": True,
+           "verdict": "max solve 3 % of the period: within"}
+    rows = dict(local_rows({"margins": {"mpc": {"tau_left": channel,
+                                                "common (all inputs)": {"delay_margin_s":
+                                                                        0.01881}}},
+                            "latency": lat}))
+    assert rows["local margins mpc, common (all inputs)"].startswith("DM 0.01881 s")
+    assert rows["latency budget (MPC)"].startswith("18.81 ms of extra latency on every input "
+                                                   "on top of the one-period compute delay")
+    gone = dict(local_rows({"margins": {"mpc": {"common (all inputs)":
+                                                {"delay_margin_s": 0.0}}}}))
+    assert "unstable" in gone["local margins mpc, common (all inputs)"]
+
+
+def test_budget_of_an_unstable_loop_is_over():
+    """A loop unstable without extra latency: budget 0, OVER, no division by zero."""
+    from toolbox.analysis.mpc_margins import latency_budget
+    from toolbox.sim.results import RunStatus, SimulationResult
+
+    result = SimulationResult(("t",), {"t": "s"}, np.zeros((1, 1)),
+                              RunStatus("completed", "", 0.0, 0),
+                              {"controller_log": [{"solve_time_s": 1e-3}]})
+    out = latency_budget(result, 0.1, 0.0, compute_delay=False)
+    assert out["budget_ms"] == 0 and not out["within_budget"] and "OVER" in out["verdict"]
+    ok = latency_budget(result, 0.1, 0.02, compute_delay=False)
+    assert ok["within_budget"] and ok["budget_ms"] == pytest.approx(20.0)
+    late = latency_budget(result, 0.1, 0.0005, compute_delay=False)
+    assert not late["within_budget"]  # a 1 ms solve is a 1 ms latency: over 0.5 ms

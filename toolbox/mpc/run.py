@@ -82,7 +82,7 @@ def simulate_mpc(design: Any, solver: Any = None, meta: dict | None = None,
     controller = mpc_controller(design, loop, solver)
     meta = {"design": design.name, "path": str(design.path), **(meta or {}),
             "controller": "mpc", "solver": design.mpc.solver, "horizon": design.mpc.horizon,
-            "period": design.mpc.period}
+            "period": design.mpc.period, "latency": design.simulation.latency}
     return simulate(loop, design.simulation.duration, controller=controller, meta=meta)
 
 
