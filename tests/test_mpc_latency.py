@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 import os
 from pathlib import Path
@@ -372,3 +373,75 @@ def test_budget_of_an_unstable_loop_is_over():
     assert ok["within_budget"] and ok["budget_ms"] == pytest.approx(20.0)
     late = latency_budget(result, 0.1, 0.0005, compute_delay=False)
     assert not late["within_budget"]  # a 1 ms solve is a 1 ms latency: over 0.5 ms
+
+
+class _Scripted:
+    """An external controller that sends a fixed sequence of torques, one per period."""
+
+    def __init__(self, commands: np.ndarray, period_steps: int) -> None:
+        self.commands = commands
+        self.period_steps = period_steps
+
+    def initial_state(self) -> int:
+        return 0
+
+    def command(self, state: int, t: float, observation: dict) -> tuple:
+        return self.commands[state], state + 1, {}
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.013, 0.02, 0.0537, 0.1])
+def test_simulated_latency_against_a_second_integrator(latency):
+    """Torques held over each MPC period (T = 0.1 s on a 20 ms loop) reach the plant
+    ``latency`` later: the simulated wheel speeds and pose equal scipy's adaptive
+    integration (rtol 1e-10) of the same dynamics with the input switching at
+    j T + latency, to 1e-7 (RK4 of 4 substeps inside the split steps). Rounding the latency
+    to a step instead would be off by about 1e-3 (checked)."""
+    from scipy.integrate import solve_ivp
+
+    from toolbox.model.dynamics import diffdrive_dynamics, diffdrive_param_vector
+    from toolbox.mpc.run import mpc_closed_loop
+    from toolbox.sim.simulator import simulate
+
+    d = _design("clearpath_jackal", False)
+    d = dataclasses.replace(d, reference=PointReference((1.0, 0.0)))
+    loop = mpc_closed_loop(d, latency=latency)
+    rng = np.random.default_rng(21)
+    n_periods, period = 12, d.mpc.period
+    torques = rng.uniform(-3.0, 3.0, size=(n_periods, 2))
+    steps = round(period / d.simulation.dt)
+    result = simulate(loop, n_periods * period, controller=_Scripted(torques, steps))
+    f = diffdrive_dynamics()
+    p = diffdrive_param_vector(d.robot.true)
+
+    def applied(t: float) -> np.ndarray:
+        j = math.floor((t - latency) / period + 1e-12)
+        return torques[j] if j >= 0 else np.zeros(2)
+
+    # integrate piece by piece between the switching times (the input is constant on each)
+    switches = sorted({0.0, *(j * period + latency for j in range(n_periods)),
+                       n_periods * period})
+    switches = [s for s in switches if s <= n_periods * period]
+    t_out = np.asarray(result["t"])
+    x = np.zeros(7)
+    expected = {}
+    for a, b in itertools.pairwise(switches):
+        if b <= a:
+            continue
+        u = applied(0.5 * (a + b))
+        inside = np.clip(t_out[(t_out > a - 1e-12) & (t_out <= b + 1e-12)], a, b)
+        sol = solve_ivp(lambda _t, s, u=u: np.asarray(f(s, u, p)).ravel(), (a, b), x,
+                        t_eval=inside, rtol=1e-10, atol=1e-12, method="DOP853")
+        for t, col in zip(sol.t, sol.y.T, strict=True):
+            expected[round(t / d.simulation.dt)] = col
+        x = solve_ivp(lambda _t, s, u=u: np.asarray(f(s, u, p)).ravel(), (a, b), x,
+                      rtol=1e-10, atol=1e-12, method="DOP853").y[:, -1]
+    for name, i in (("x", 0), ("y", 1), ("theta", 2), ("v", 3), ("omega", 4)):
+        sim = np.asarray(result[name])
+        ref = np.array([expected[k][i] for k in range(len(t_out))])
+        np.testing.assert_allclose(sim, ref, atol=1e-7, err_msg=name)
+    steps_late = latency / d.simulation.dt
+    if abs(steps_late - round(steps_late)) > 1e-6:  # a latency inside a step
+        rounded = simulate(mpc_closed_loop(d, latency=round(latency / d.simulation.dt)
+                                           * d.simulation.dt), n_periods * period,
+                           controller=_Scripted(torques, steps))
+        assert np.abs(np.asarray(rounded["v"]) - np.asarray(result["v"])).max() > 1e-4
