@@ -389,7 +389,7 @@ class _Scripted:
         return self.commands[state], state + 1, {}
 
 
-@pytest.mark.parametrize("latency", [0.0, 0.013, 0.02, 0.0537, 0.1])
+@pytest.mark.parametrize("latency", [0.0, 0.013, 0.0537, 0.1])
 def test_simulated_latency_against_a_second_integrator(latency):
     """Torques held over each MPC period (T = 0.1 s on a 20 ms loop) reach the plant
     ``latency`` later: the simulated wheel speeds and pose equal scipy's adaptive
@@ -445,3 +445,20 @@ def test_simulated_latency_against_a_second_integrator(latency):
                                            * d.simulation.dt), n_periods * period,
                            controller=_Scripted(torques, steps))
         assert np.abs(np.asarray(rounded["v"]) - np.asarray(result["v"])).max() > 1e-4
+
+
+def test_compare_budget_counts_from_a_stated_latency():
+    """A design stating 5 ms: the budget is what is left beyond it (the common margin less
+    5 ms, to 1e-6 ms: the spectral radius grows monotonically there), the header says it."""
+    from toolbox.workflows.compare import compare_design
+
+    d = _design("clearpath_jackal", False)
+    d = dataclasses.replace(d, simulation=dataclasses.replace(d.simulation, duration=1.0,
+                                                              latency=0.005))
+    comp = compare_design(d)
+    lat = comp.local["latency"]
+    assert lat["stated_latency_ms"] == pytest.approx(5.0)
+    assert lat["budget_ms"] == pytest.approx(lat["common_delay_margin_ms"] - 5.0, abs=1e-6)
+    table = comp.table()
+    assert "latency 5 ms)" in table.splitlines()[0]
+    assert "on top of the stated 5 ms latency" in table

@@ -113,15 +113,17 @@ def pid_margins(analyses: dict[str, LoopAnalysis]) -> dict[str, Any]:
 
 
 def latency_budget(result: SimulationResult, period: float, common_margin_s: float,
-                   compute_delay: bool, channel_margin_s: float = math.inf) -> dict[str, Any]:
-    """The latency budget [ms]: the common delay margin ``common_margin_s`` [s] (the extra
-    latency on every input at once that the linearised loop tolerates, on top of the
-    design's compute delay), against the run's solve times (module docstring).
-    ``channel_margin_s``: the smallest per-channel delay margin, for comparison."""
+                   compute_delay: bool, channel_margin_s: float = math.inf,
+                   stated_s: float = 0.0, budget_s: float | None = None) -> dict[str, Any]:
+    """The latency budget [ms]: ``budget_s`` [s], the extra latency on every input at once
+    that the linearised loop tolerates on top of the design's compute delay and its stated
+    latency ``stated_s`` (``simulation.latency``); without a stated latency it is the common
+    delay margin ``common_margin_s`` (the default). Set against the run's solve times
+    (module docstring). ``channel_margin_s``: the smallest per-channel delay margin."""
     log = result.meta.get("controller_log") or []
     solve = 1e3 * np.array([e["solve_time_s"] for e in log]) if log else np.array([np.nan])
     p99, worst = float(np.percentile(solve, 99)), float(np.max(solve))
-    budget = 1e3 * common_margin_s
+    budget = 1e3 * (common_margin_s if budget_s is None else budget_s)
     period_ms = 1e3 * period
     # with the compute delay a solve only has to end before the next sample; without it the
     # solve itself is a latency on every input
@@ -134,7 +136,8 @@ def latency_budget(result: SimulationResult, period: float, common_margin_s: flo
     elif math.isfinite(worst):
         verdict = f"max solve {100 * worst / limit:.3g} % of the {what}"
         verdict += ": within" if within else ": OVER"
-    return {"budget_ms": budget, "common_delay_margin_ms": budget,
+    return {"budget_ms": budget, "common_delay_margin_ms": 1e3 * common_margin_s,
+            "stated_latency_ms": 1e3 * stated_s,
             "solve_median_ms": float(np.median(solve)), "solve_p99_ms": p99,
             "solve_max_ms": worst, "period_ms": period_ms,
             "compute_delay": bool(compute_delay),
@@ -153,6 +156,8 @@ def local_analysis(design: Design, mpc_result: SimulationResult,
     lin = linearise(design, heading)
     mpc = loop_margins(broken_loop(lin), channel_names(design))
     common = common_delay_margin(lin)
+    stated = design.simulation.latency
+    budget = common_delay_margin(lin, base=stated) if stated > 0 else common
     mpc[COMMON] = {"delay_margin_s": common}
     delays = [m["delay_margin_s"] for name, m in mpc.items()
               if name != COMMON and isinstance(m, dict) and m.get("delay_margin_s") is not None]
@@ -160,7 +165,7 @@ def local_analysis(design: Design, mpc_result: SimulationResult,
     tx, ty = target_of(design)
     return {"margins": {"mpc": mpc, "pid": pid_margins(pid_analyses)},
             "latency": latency_budget(mpc_result, design.mpc.period, common,
-                                      design.mpc.compute_delay, dm),
+                                      design.mpc.compute_delay, dm, stated, budget),
             "operating_point": {"x": tx, "y": ty, "heading_rad": heading}}
 
 

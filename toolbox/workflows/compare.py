@@ -99,7 +99,8 @@ class Comparison:
             "mpc": {"solver": mpc.solver, "qp_solver": mpc.resolved_qp_solver(),
                     "jit": "auto" if mpc.jit is None else mpc.jit, "horizon": mpc.horizon,
                     "period_s": mpc.period,
-                    "compute_delay": mpc.compute_delay},
+                    "compute_delay": mpc.compute_delay,
+                    "latency_s": self.design.simulation.latency},
             "status": {run: self.results[run].status.message for run in RUNS},
             "limits": self.limits,
             "metrics": self.metrics,
@@ -116,7 +117,7 @@ class Comparison:
         d = self.design
         lines = [f"{d.name}: polar+PID vs MPC ({d.mpc.solver}, N = {d.mpc.horizon}, "
                  f"T = {d.mpc.period:g} s, compute delay "
-                 f"{'one period' if d.mpc.compute_delay else 'none'})",
+                 f"{'one period' if d.mpc.compute_delay else 'none'}{_latency_text(d)})",
                  f"  {'limit':32s} {'polar_pid':>14s} {'mpc':>14s}"]
         for name, by_run in self.limits.items():
             unit = LIMIT_UNITS.get(name, "")
@@ -148,6 +149,11 @@ class Comparison:
     def figures(self) -> dict[str, Figure]:
         """'xy': both paths over the reference; 'time': speeds, commands, distance."""
         return {"xy": xy_figure(self), "time": time_figure(self)}
+
+def _latency_text(d: Design) -> str:
+    lat = d.simulation.latency
+    return f", latency {1e3 * lat:g} ms" if lat else ""
+
 
 def _nan(v: float | None) -> float:
     return math.nan if v is None else float(v)
@@ -184,10 +190,15 @@ def local_rows(local: dict) -> list[tuple[str, str]]:
             out.append((f"local margins {who} at {ch}", ", ".join(parts)))
     lat = local.get("latency")
     if lat:
-        extra = " on top of the one-period compute delay" if lat.get("compute_delay") else ""
+        on = ["the one-period compute delay"] if lat.get("compute_delay") else []
+        if lat.get("stated_latency_ms"):
+            on.append(f"the stated {metric_text(_nan(lat['stated_latency_ms']))} ms latency")
+        extra = f" on top of {' and '.join(on)}" if on else ""
         out.append(("latency budget (MPC)",
                     f"{metric_text(_nan(lat.get('budget_ms')))} ms of extra latency on every "
-                    f"input{extra} (the common delay margin); solve median "
+                    f"input{extra} (the common delay margin"
+                    f"{', from the stated latency on' if lat.get('stated_latency_ms') else ''}); "
+                    "solve median "
                     f"{metric_text(_nan(lat.get('solve_median_ms')))} / p99 "
                     f"{metric_text(_nan(lat.get('solve_p99_ms')))} / max "
                     f"{metric_text(_nan(lat.get('solve_max_ms')))} ms, period "
