@@ -19,9 +19,13 @@ The loop has two parts, kept apart so that it can be broken where the real loop 
   prediction carries as its fifth state when the car has no steering actuator (S selects
   it; nothing for the differential drive). Breaking the loop at the plant input cuts the
   wire from a to the plant only: the controller still predicts from p.
-Modes the torques cannot move (the heading and the lateral position of a robot at rest) are
-integrators on the unit circle that no controller stabilises locally; they are removed from
-the plant first (its controllable subspace, invariant under every part-period map).
+Modes the torques cannot move or the controller does not see (the lateral position and the
+heading of a robot at rest) are integrators on the unit circle that no controller stabilises
+locally; they are removed from the plant first (a Kalman decomposition, checked to hold in
+continuous time so that it holds for every part-period map). The plant is the NOMINAL robot
+(the MPC's own model); the measurement is taken as the state (the encoders' averaging and the
+MPC's half-step correction of it are left out; the simulation test shows the effect is below
+1 ms of latency on the loops it runs).
 
 A latency tau = n T + f (0 <= f < T) on every input at once has the exact discrete model
 (the modified z-transform): during period j the plant sees a_{j-n-1} for f, then a_{j-n}:
@@ -97,7 +101,7 @@ class MpcLinear:
     b_pred: np.ndarray      # nx x nu
     phys: tuple[int, ...]   # prediction states that are the plant's
     memory: tuple[int, ...]  # prediction states that are the controller's memory
-    basis: np.ndarray       # n_phys x nr: the plant's controllable subspace
+    basis: np.ndarray       # n_phys x nr: the part the inputs reach and the controller sees
     period: float           # s
     delay: bool             # settings.compute_delay
     ac: np.ndarray = dataclasses.field(repr=False)  # continuous Jacobians of the plant,
