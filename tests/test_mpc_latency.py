@@ -32,15 +32,16 @@ ROBOTS = ROOT / "designs" / "robots"
 # the oracle's plant: RK4 of 64 substeps per period (the analysis uses the matrix
 # exponential): a second integrator, 1e-9 relative on these loops
 FINE_SUBSTEPS = 64
-# WMR_TOOLBOX_LATENCY_FULL=1: the lifted-loop check on 5 loops and the simulation check on
-# all 6 (default: 2 and 3 of them)
+# WMR_TOOLBOX_LATENCY_FULL=1: the lifted-loop check on 6 loops and the simulation check on
+# all 8 (default: 2 and 3 of them)
 FULL = os.environ.get("WMR_TOOLBOX_LATENCY_FULL") == "1"
 
 
 @functools.cache
 def _lin(name: str, delay: bool):
     """(design, its linearised MPC loop), once per test run."""
-    design = _far_robot(delay) if name == "far" else _design(name, delay)
+    variants = {"far": _far_robot, "small": _small_robot}
+    design = variants[name](delay) if name in variants else _design(name, delay)
     return design, linearise(design, 0.0)
 
 
@@ -70,6 +71,28 @@ def _far_robot(delay: bool):
                                compute_delay="period" if delay else "none",
                                mpc=dataclasses.replace(d.mpc, period=0.06, compute_delay=delay,
                                                        jit=False))
+
+
+def _small_robot(delay: bool):
+    """The Jackal made small: a tenth of the mass, 5 % of the inertia, a fifth and a tenth of
+    the frictions, 25 mm wheels, 0.3 N m, a 30 ms MPC period on a 10 ms loop."""
+    d = load_design(ROBOTS / "clearpath_jackal.toml")
+
+    def scale(p):
+        return dataclasses.replace(p, mass=0.1 * p.mass, inertia=0.05 * p.inertia,
+                                   lin_friction=0.2 * p.lin_friction,
+                                   ang_friction=0.1 * p.ang_friction,
+                                   traction_radius_left=0.025, traction_radius_right=0.025,
+                                   encoder_radius_left=0.025, encoder_radius_right=0.025)
+
+    robot = dataclasses.replace(d.robot, nominal=scale(d.robot.nominal),
+                                true=scale(d.robot.true))
+    lim = dataclasses.replace(d.mpc.limits, torque=0.3)
+    return dataclasses.replace(d, robot=robot,
+                               simulation=dataclasses.replace(d.simulation, dt=0.01),
+                               compute_delay="period" if delay else "none",
+                               mpc=dataclasses.replace(d.mpc, period=0.03, compute_delay=delay,
+                                                       jit=False, limits=lim))
 
 
 CASES = [("clearpath_jackal", False), ("clearpath_jackal", True),
@@ -224,7 +247,7 @@ def _lifted_radius(lin, k: int, m: int) -> float:
     return float(max(abs(np.linalg.eigvals(period))))
 
 
-@pytest.mark.parametrize(("name", "delay"), [*CASES, ("far", True)] if FULL else
+@pytest.mark.parametrize(("name", "delay"), [*CASES, ("far", True), ("small", False)] if FULL else
                          [("clearpath_jackal", False), ("far", True)])
 def test_common_delay_margin_against_a_lifted_loop(name, delay):
     """The lifted loop (m = 100 substeps, latency in whole substeps) is stable one substep
@@ -262,7 +285,7 @@ def _growth(design, latency: float) -> tuple[float, float]:
     return float(late / early), float(late / before)
 
 
-SIMULATED = [*CASES, ("far", False), ("far", True)]
+SIMULATED = [*CASES, ("far", False), ("far", True), ("small", False), ("small", True)]
 DEFAULT_SIMULATED = [("clearpath_jackal", True), ("mit_racecar", False), ("far", True)]
 
 
@@ -271,7 +294,9 @@ def test_latency_budget_confirmed_by_simulation(name, delay):
     """budget - 1 ms: the speed oscillation decays (late peak < half the move's own, and
     < 0.9 of the 5 s before; measured 0.1-0.67); budget + 1 ms: it does not (late peak
     > 0.99 of the 5 s before: growing, or held by the torque limit in a limit cycle, and
-    > half the move's own; measured 0.995-1.37 and 0.86-5.9)."""
+    > half the move's own; measured 0.995-1.37 and 0.86-5.9). Loops: the Jackal and the
+    MIT racecar presets, the Jackal 6x heavier and 10x lighter (``_far_robot``,
+    ``_small_robot``), with and without the compute delay."""
     design, lin = _lin(name, delay)
     budget = common_delay_margin(lin)
     # the critical mode at the boundary is the speed mode the test excites
