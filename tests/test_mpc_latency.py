@@ -253,13 +253,28 @@ def test_common_delay_margin_against_a_lifted_loop(name, delay):
     """The lifted loop (m = 100 substeps, latency in whole substeps) is stable one substep
     below the common delay margin and unstable one substep above: the margin is exact to
     the substep T/100."""
-    lin = _lin(name, delay)[1]
+    # the state-measured loop (the modified z-transform), which the lifted loop rebuilds
+    lin = dataclasses.replace(_lin(name, delay)[1], measure="state")
     tau = common_delay_margin(lin)
     assert lin.spectral_radius(tau) == pytest.approx(1.0, abs=1e-6)
     m = 100
     h = lin.period / m
     q_in, q_out = math.floor(tau / h), math.ceil(tau / h)
     assert _lifted_radius(lin, q_in, m) < 1.0 < _lifted_radius(lin, q_out, m)
+
+
+@pytest.mark.parametrize(("name", "delay"), [("clearpath_jackal", True), ("far", False)])
+def test_measured_loop_reduces_to_the_state_measured_one(name, delay):
+    """The measured loop (lifted over the simulation steps, split at the latency) with the
+    state measured has the spectral radius of the modified z-transform's loop at latencies
+    inside a step, across steps and across periods (1e-9); with the encoders' measurement
+    it differs (the measurement has dynamics)."""
+    lin = _lin(name, delay)[1]
+    state = dataclasses.replace(lin, measure="state")
+    for tau in (0.0, 0.3 * lin.dt, 1.7 * lin.dt, 1.3 * lin.period):
+        rho = max(abs(np.linalg.eigvals(state.measured_matrix(tau))))
+        assert rho == pytest.approx(state.spectral_radius(tau), abs=1e-9)
+    assert abs(lin.spectral_radius(0.01) - state.spectral_radius(0.01)) > 1e-9
 
 
 # ---- the simulation confirms the budget ---------------------------------------------------------

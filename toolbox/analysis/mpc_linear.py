@@ -36,6 +36,7 @@ with Phi(h) = e^{Ac h}, Gamma(h) = int_0^h e^{Ac s} ds Bc (``closed_loop_matrix`
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -106,6 +107,15 @@ class MpcLinear:
     delay: bool             # settings.compute_delay
     ac: np.ndarray = dataclasses.field(repr=False)  # continuous Jacobians of the plant,
     bc: np.ndarray = dataclasses.field(repr=False)  # physical states only
+    # the measurement (``measured_matrix``): "state" (the Ackermann car reads its true state),
+    # "mean" (encoder speeds: the mean over the last simulation step dt, counter or ideal
+    # encoders) or "instant" (seed encoders: the speed at the step's end); the MPC advances
+    # the measured speeds by dt / 2 under the command it believes acted (jx, ju: that
+    # half-step's Jacobians, speed rows)
+    measure: str = "state"
+    dt: float = 0.0
+    jx: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    ju: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     @property
     def nu(self) -> int:
@@ -199,7 +209,92 @@ class MpcLinear:
         return m
 
     def spectral_radius(self, latency: float = 0.0) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(self.closed_loop_matrix(latency)))))
+        """Of the closed loop with ``latency`` [s]: the measured loop where the measurement
+        has dynamics (``measured_matrix``), else the state-measured one."""
+        m = self.closed_loop_matrix(latency) if self.measure == "state" else \
+            self.measured_matrix(latency)
+        return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+    def pieces(self, h: float) -> tuple[np.ndarray, ...]:
+        """(Phi, Gamma, Psi, Lambda) over h in reduced coordinates: x(h) = Phi x + Gamma u,
+        int_0^h x = Psi x + Lambda u (u held), by one matrix exponential."""
+        n, nu = self.ac.shape[0], self.nu
+        big = np.zeros((2 * n + nu, 2 * n + nu))
+        big[:n, :n], big[:n, n:n + nu] = self.ac, self.bc
+        big[n + nu:, :n] = np.eye(n)
+        e = expm(big * h)
+        v = self.basis
+        return (v.T @ e[:n, :n] @ v, v.T @ e[:n, n:n + nu], v.T @ e[n + nu:, :n] @ v,
+                v.T @ e[n + nu:, n:n + nu])
+
+    def measured_matrix(self, latency: float = 0.0) -> np.ndarray:
+        """The closed loop over one period with the measurement as the simulator and the MPC
+        make it (``measure``), lifted over the period's m = T / dt simulation steps, each
+        step split where the latency switches the command: states (xr, zeta = int of xr
+        over the last step, p (compute delay), q = the command applied last period, the
+        commands of the last n + 1 steps)."""
+        dt, nu = self.dt, self.nu
+        m = round(self.period / dt)
+        v = self.basis
+        nr = v.shape[1]
+        nx = self.k.shape[1]
+        npd = nu if self.delay else 0
+        ns = math.floor(latency / dt + 1e-9)
+        f = latency - ns * dt
+        if f <= 1e-9 * dt:
+            f = 0.0
+        depth = ns + 1
+        size = 2 * nr + npd + nu + depth * nu
+        iz, ip, iq, ir = nr, 2 * nr, 2 * nr + npd, 2 * nr + npd + nu
+
+        def rows(start: int, n: int) -> np.ndarray:
+            out = np.zeros((n, size))
+            out[:, start:start + n] = np.eye(n)
+            return out
+
+        xr, zr, q = rows(0, nr), rows(iz, nr), rows(iq, nu)
+        e_p = np.zeros((nx, len(self.phys)))
+        e_p[list(self.phys), range(len(self.phys))] = 1.0
+        e_m = np.zeros((nx, len(self.memory)))
+        e_m[list(self.memory), range(len(self.memory))] = 1.0
+        meas = e_p @ v @ xr  # x_hat before the speed correction
+        if self.memory:
+            meas = meas + e_m @ q[1:2]  # the remembered steering: the last applied
+        if self.measure != "state":
+            # speeds (states 3, 4): the half-step advance of the mean (or end) speeds
+            seen = (v @ zr / dt) if self.measure == "mean" else v @ xr
+            meas[3:5] = self.jx @ seen + self.ju @ q
+        sample = np.eye(size)
+        if self.delay:
+            pend = rows(ip, nu)
+            sample[ip:ip + nu] = self.k @ (self.a_pred @ meas + self.b_pred @ pend)
+            sample[iq:iq + nu] = pend
+        else:
+            sample[iq:iq + nu] = self.k @ meas
+        hold = q  # after the sample, q holds the command applied over this period
+
+        def cmd(i: int) -> np.ndarray:  # the command computed i steps ago
+            return hold if i == 0 else rows(ir + (i - 1) * nu, nu)
+
+        step = np.zeros((size, size))
+        if f == 0.0:
+            phi, gam, psi, lam = self.pieces(dt)
+            u2 = cmd(ns)
+            step[:nr] = phi @ xr + gam @ u2
+            step[iz:iz + nr] = psi @ xr + lam @ u2
+        else:
+            phi1, gam1, psi1, lam1 = self.pieces(f)
+            phi2, gam2, psi2, lam2 = self.pieces(dt - f)
+            u1, u2 = cmd(ns + 1), cmd(ns)
+            mid = phi1 @ xr + gam1 @ u1
+            step[:nr] = phi2 @ mid + gam2 @ u2
+            step[iz:iz + nr] = psi1 @ xr + lam1 @ u1 + psi2 @ mid + lam2 @ u2
+        step[ip:ip + npd, ip:ip + npd] = np.eye(npd)
+        step[iq:iq + nu, iq:iq + nu] = np.eye(nu)
+        step[ir:ir + nu] = hold
+        for i in range(2, depth + 1):
+            step[ir + (i - 1) * nu: ir + i * nu] = cmd(i - 1)
+        return np.linalg.matrix_power(step, m) @ sample
 
 
 def target_of(design: Design) -> tuple[float, float]:
@@ -209,8 +304,10 @@ def target_of(design: Design) -> tuple[float, float]:
     return ref.target
 
 
-def linearise(design: Design, heading: float = 0.0) -> MpcLinear:
-    """The design's MPC loop linearised at its target with heading [rad] (module docstring)."""
+def linearise(design: Design, heading: float = 0.0, encoder: str | None = None
+              ) -> MpcLinear:
+    """The design's MPC loop linearised at its target with heading [rad] (module docstring);
+    ``encoder`` replaces the design's encoder mode (what the measurement is)."""
     settings = design.mpc
     ocp = Ocp(design.robot.nominal, settings)
     tx, ty = target_of(design)
@@ -231,6 +328,15 @@ def linearise(design: Design, heading: float = 0.0) -> MpcLinear:
     lin = MpcLinear(k, a_pred, b_pred, tuple(phys), tuple(memory), basis, settings.period,
                     settings.compute_delay, ac, bc)
     _check_invariance(lin, reachable)
+    if design.kind == "diffdrive":
+        mode = design.encoder if encoder is None else encoder
+        dt = design.simulation.dt
+        x, u = ca.SX.sym("x", ocp.nx), ca.SX.sym("u", ocp.nu)
+        half = ocp.model_step(x, u, ocp.param_vector(), dt / 2)
+        jac = ca.Function("half_step", [x, u], [ca.jacobian(half, x), ca.jacobian(half, u)])
+        jx, ju = (np.array(m)[3:5] for m in jac(x_star, np.zeros(ocp.nu)))
+        lin = dataclasses.replace(lin, measure="instant" if mode == "seed" else "mean",
+                                  dt=dt, jx=jx, ju=ju)
     return lin
 
 
