@@ -23,9 +23,11 @@ Modes the torques cannot move or the controller does not see (the lateral positi
 heading of a robot at rest) are integrators on the unit circle that no controller stabilises
 locally; they are removed from the plant first (a Kalman decomposition, checked to hold in
 continuous time so that it holds for every part-period map). The plant is the NOMINAL robot
-(the MPC's own model); the measurement is taken as the state (the encoders' averaging and the
-MPC's half-step correction of it are left out; the simulation test shows the effect is below
-1 ms of latency on the loops it runs).
+(the MPC's own model). The margins per channel take the measurement as the state; the common
+delay margin of the differential drive takes it as the simulator and the MPC make it (the
+encoder speeds are the mean over the last simulation step, advanced by half a step under the
+command the MPC believes acted: ``measured_matrix``), which on the TurtleBot3 presets, whose
+step is a third of the period or all of it, moves the margin by 10-200 ms.
 
 A latency tau = n T + f (0 <= f < T) on every input at once has the exact discrete model
 (the modified z-transform): during period j the plant sees a_{j-n-1} for f, then a_{j-n}:
