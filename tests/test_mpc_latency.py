@@ -307,7 +307,7 @@ DEFAULT_SIMULATED = [("clearpath_jackal", True), ("mit_racecar", False), ("far",
 @pytest.mark.parametrize(("name", "delay"), SIMULATED if FULL else DEFAULT_SIMULATED)
 def test_latency_budget_confirmed_by_simulation(name, delay):
     """budget - 1 ms: the speed oscillation decays (late peak < half the move's own, and
-    < 0.9 of the 5 s before; measured 0.1-0.67); budget + 1 ms: it does not (late peak
+    < 0.9 of the 5 s before; measured 0.1-0.69); budget + 1 ms: it does not (late peak
     > 0.99 of the 5 s before: growing, or held by the torque limit in a limit cycle, and
     > half the move's own; measured 0.995-1.37 and 0.86-5.9). Loops: the Jackal and the
     MIT racecar presets, the Jackal 6x heavier and 10x lighter (``_far_robot``,
