@@ -13,10 +13,10 @@ the loop, computed exactly for the sampled-data loop (the continuous plant held 
 the latency splitting the period: ``MpcLinear.closed_loop_matrix``; for the differential
 drive with its measurement, encoder speeds averaged over a simulation step,
 ``measured_matrix``). A solve latency is such a latency, so the latency budget is the
-common delay margin (on top of the design's compute delay), set against the run's measured solve times: without compute delay every solve is a
-latency and must stay within the budget; with it the command waits for the next sample, so
-a solve must stay within the period and the budget is what is left for other latencies
-(communication, actuation)."""
+common delay margin (on top of the design's compute delay), set against the run's measured
+solve times: without compute delay every solve is a latency and must stay within the
+budget; with it the command waits for the next sample, so a solve must stay within the
+period and the budget is what is left for other latencies (communication, actuation)."""
 
 from __future__ import annotations
 
