@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from toolbox.analysis.oscillation import OSCILLATION_LIMIT
 from toolbox.analysis.run_metrics import (
     CHATTER_LIMIT,
     CONVERGED_MIN_PCT,
@@ -52,8 +53,8 @@ class Comparison:
 
     @property
     def flags(self) -> dict[str, list[str]]:
-        """Per run, what a reviewer must look at: chattering, not converged, a failed solve,
-        a limit broken by more than 2 %."""
+        """Per run, what a reviewer must look at: chattering, oscillating, not converged, a
+        failed solve, a limit broken by more than 2 %."""
         out: dict[str, list[str]] = {}
         for run in RUNS:
             m = self.metrics[run]
@@ -61,6 +62,9 @@ class Comparison:
             if m.get("chattering") == 1:
                 f.append(f"chattering ({m['chatter_per_s']:.3g} reversals/s > "
                          f"{CHATTER_LIMIT:g})")
+            if m.get("oscillating") == 1:
+                f.append(f"oscillating ({m['oscillation_per_s']:.3g} swings/s > "
+                         f"{OSCILLATION_LIMIT:g})")
             if m.get("not_converged") == 1:
                 f.append(f"not converged ({m['converged_pct']:.3g} % of samples < "
                          f"{CONVERGED_MIN_PCT:g} %)")
