@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from toolbox.analysis.loops import design_loops
-from toolbox.analysis.margins import margins, mimo_disk_margin
+from toolbox.analysis.margins import margins, mimo_disk_margin, on_axis
 from toolbox.controllers.pid import PIDGains
 from toolbox.design.schema import Design, SimulationSettings
 from toolbox.model.params import AckermannParams, DiffDriveParams, Robot
@@ -174,16 +174,15 @@ def _grids_row_by_row(lam, dt, per_decade, mimo=False):
         lo = min(lo, hi * 1e-6)
         w = np.logspace(math.log10(lo), math.log10(hi),
                         max(200, int(per_decade * math.log10(hi / lo))))
-        if dt > 0:
-            w = w[(w > 0) & (w <= math.pi / dt)] if mimo else \
-                np.append(w[(w > 0) & (w < math.pi / dt)], math.pi / dt)
-        else:
-            w = w[w > 0]
+        if dt > 0:  # margins.frequency_grid's end: exactly pi/dt, then the one grid rule
+            w[-1] = math.pi / dt
+        w = on_axis(w, dt)
         rows.append(w)
     return rows
 
 
-@pytest.mark.parametrize("dt, mimo", [(0.0, False), (0.01, False), (0.002, True), (1e-4, False)])
+@pytest.mark.parametrize("dt, mimo", [(0.0, False), (0.01, False), (0.002, True), (1e-4, False),
+                                     (0.02, True), (0.004, False)])
 def test_the_stacked_grids_are_each_sample_s_logspace(dt, mimo):
     """All samples' grids formed at once equal np.logspace per sample (bit for bit, the same
     lengths), on poles from integrators (z = 1, s = 0) to fast and complex ones."""

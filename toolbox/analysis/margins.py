@@ -61,8 +61,8 @@ from toolbox.analysis.stability import STABILITY_TOL, is_stable, unstable, unsta
 
 __all__ = [
     "STABILITY_TOL", "MarginSet", "disk_gain_interval", "disk_gain_phase", "evaluate",
-    "frequency_grid", "is_stable", "margins", "mimo_disk_margin", "response", "unstable",
-    "with_delay",
+    "frequency_grid", "is_stable", "margins", "mimo_disk_margin", "on_axis", "response",
+    "unstable", "with_delay",
 ]
 
 POLE_MAGNITUDE = 1e12  # |L| beyond this at a "crossing" means a pole, not a crossing
@@ -214,7 +214,23 @@ def frequency_grid(ss: StateSpaceData, per_decade: int = 500, decades: float = 3
         lo = min(lo, hi * 1e-6)
     lo = min(lo, hi * 1e-6)
     n = int(min(MAX_GRID_POINTS, max(200, per_decade * math.log10(hi / lo))))
-    return np.logspace(math.log10(lo), math.log10(hi), n)
+    w = np.logspace(math.log10(lo), math.log10(hi), n)
+    if top is not None:  # exactly pi/dt, not 10 ** log10(pi/dt) (``on_axis``)
+        w[-1] = top
+    return w
+
+
+def on_axis(omega: np.ndarray, dt: float) -> np.ndarray:
+    """The one grid rule of every discrete analysis: the points of ``omega`` [rad/s] in
+    0 < omega < pi/dt, then exactly pi/dt (z = -1). 10 ** log10(pi/dt) is 1 ulp above or below
+    pi/dt for many dt (0.02, 0.004, 0.1, ...): a filter ``omega <= pi/dt`` would drop the
+    Nyquist point, where a loop with a one-step measurement delay often has its smallest
+    margin. Continuous loops (dt = 0): the positive points, unchanged."""
+    omega = np.asarray(omega, dtype=float)
+    if dt <= 0:
+        return omega[omega > 0]
+    top = math.pi / dt
+    return np.append(omega[(omega > 0) & (omega < top)], top)
 
 
 def _response_matrix(ss: StateSpaceData, omega: np.ndarray) -> np.ndarray:
@@ -321,10 +337,7 @@ def margins(ss: StateSpaceData, omega: np.ndarray | None = None) -> MarginSet:
     if ss.is_discrete:
         if np.any(w > top * (1 + 1e-12)):
             notes.append("frequencies above Nyquist dropped")
-        w = w[(w > 0) & (w < top)]
-        w = np.append(w, top)  # z = -1 always belongs to the search
-    else:
-        w = w[w > 0]
+    w = on_axis(w, ss.dt)  # z = -1 always belongs to the search
     with np.errstate(all="ignore"):
         lw = fr.siso(w)
     bad = unstable_of(ss.closed_loop_a(), ss.is_discrete)
@@ -432,8 +445,8 @@ def mimo_disk_margin(ss: StateSpaceData, omega: np.ndarray | None = None) -> tup
     value is exact, not an upper bound. Returns (alpha, omega at the peak).
     """
     w = frequency_grid(ss, per_decade=100) if omega is None else np.asarray(omega, float)
-    if ss.is_discrete:
-        w = w[(w > 0) & (w <= math.pi / ss.dt)]
+    if ss.is_discrete:  # the Nyquist point always in (``on_axis``)
+        w = on_axis(w, ss.dt)
     # S - I/2 from the closed loop's own realisation, not by inverting I + L point by point:
     # near an open-loop pole (an integrator, at the grid's 1e-16 rad/s) I + L is huge and
     # rank-deficient in its leading term, and its inverse rounds to a singular matrix

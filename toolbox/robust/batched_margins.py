@@ -92,20 +92,18 @@ def _grids(lam: np.ndarray, dt: float, per_decade: int, mimo: bool = False
     with np.errstate(over="ignore"):  # a short row's tail may overflow: it is not read
         w = np.power(10.0, y)
     nyq = math.pi / dt if dt > 0 else math.inf
-    # each row increases: the kept part (w > 0 and below Nyquist, as the one-loop analysis
-    # filters) is one slice of it, found by bisection; 10 ** y underflowing to 0 only at its
-    # start
-    side = "right" if mimo else "left"  # w <= nyq (mimo) or w < nyq
+    if dt > 0:  # every row ends exactly at pi/dt (``margins.on_axis``), not 10 ** log10(pi/dt)
+        w[np.arange(n), last] = nyq
+    # each row increases: the kept part (w > 0, up to and with Nyquist, as the one-loop
+    # analysis keeps) is one slice of it, found by bisection; 10 ** y underflowing to 0 only
+    # at its start. SISO and multivariable rows are the same since the rule is one (``mimo``
+    # is kept for the callers)
     first = [int(np.searchsorted(w[i, :last[i] + 1], 0.0, "right")) for i in range(n)]
-    ends = [int(np.searchsorted(w[i, :last[i] + 1], nyq, side)) for i in range(n)]
+    ends = [int(np.searchsorted(w[i, :last[i] + 1], nyq, "right")) for i in range(n)]
     lengths = np.array([e - f for f, e in zip(first, ends, strict=True)], dtype=int)
-    close = dt > 0 and not mimo  # z = -1 closes every row
-    out = np.full((n, int(lengths.max()) + close), np.nan)
+    out = np.full((n, int(lengths.max())), np.nan)
     for i in range(n):
         out[i, :lengths[i]] = w[i, first[i]:ends[i]]
-    if close:
-        out[np.arange(n), lengths] = nyq
-        lengths = lengths + 1
     return out, lengths
 
 
