@@ -15,6 +15,9 @@ from scipy.linalg import schur
 from toolbox.analysis.loops import StateSpaceData
 
 MODAL_CONDITION = 1e6  # eigenvector condition number below which the modal form is used
+# a value of L carries about this many times n eps cond(V) of relative rounding (``rounding``)
+ROUNDING_FACTOR = 16.0
+EPS = float(np.finfo(float).eps)
 _FACTORED: dict[int, FrequencyResponse] = {}  # by id of the realisation, which each one holds
 
 
@@ -50,10 +53,14 @@ class FrequencyResponse:
         self.eye = np.eye(self.n)
         self.b_col = ss.b[:, :1].astype(complex)
         self.modal = False
+        self.condition = 1.0  # cond(V) of the eigenvectors, capped at MODAL_CONDITION
         self._schur: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self.n:
             lam, vec = np.linalg.eig(self.m)
-            if np.all(np.isfinite(lam)) and np.linalg.cond(vec) < MODAL_CONDITION:
+            cond = float(np.linalg.cond(vec)) if np.all(np.isfinite(lam)) else math.inf
+            self.condition = min(cond, MODAL_CONDITION) if math.isfinite(cond) \
+                else MODAL_CONDITION
+            if np.all(np.isfinite(lam)) and cond < MODAL_CONDITION:
                 self.modal = True
                 self.lam = lam
                 left = ss.c @ vec
@@ -64,6 +71,15 @@ class FrequencyResponse:
         if len(_FACTORED) >= 256:
             _FACTORED.pop(next(iter(_FACTORED)))
         _FACTORED[id(ss)] = self  # only once factored: a failure is raised again next time
+
+    @property
+    def rounding(self) -> float:
+        """Relative rounding one value of L carries from its realisation: ROUNDING_FACTOR
+        n eps cond(V) (the modal sum's residues cancel to cond(V) eps; the Schur form, used
+        beyond MODAL_CONDITION, is backward stable and is given the cap). Two evaluations of
+        the same loop by different grids or forms may differ by this much: the self-checks'
+        tolerances are scaled by it, never a fixed absolute number."""
+        return ROUNDING_FACTOR * max(self.n, 1) * EPS * self.condition
 
     def at_offsets(self, v: np.ndarray, exact: bool = False) -> np.ndarray:
         """L at p = shift + v (v = s, or v = z - 1 for discrete loops), shape (k, p, m).

@@ -447,15 +447,9 @@ def mimo_disk_margin(ss: StateSpaceData, omega: np.ndarray | None = None) -> tup
     w = frequency_grid(ss, per_decade=100) if omega is None else np.asarray(omega, float)
     if ss.is_discrete:  # the Nyquist point always in (``on_axis``)
         w = on_axis(w, ss.dt)
-    # S - I/2 from the closed loop's own realisation, not by inverting I + L point by point:
-    # near an open-loop pole (an integrator, at the grid's 1e-16 rad/s) I + L is huge and
-    # rank-deficient in its leading term, and its inverse rounds to a singular matrix
-    eye = np.eye(ss.c.shape[0])
-    try:
-        e = np.linalg.inv(eye + ss.d)
-    except np.linalg.LinAlgError:
+    s_half = half_sensitivity(ss)
+    if s_half is None:
         return 0.0, 0.0  # I + D singular: the loop is ill-posed, no margin at all
-    s_half = StateSpaceData(ss.a - ss.b @ e @ ss.c, ss.b @ e, -e @ ss.c, e - 0.5 * eye, ss.dt)
     fr = FrequencyResponse(s_half)
     with np.errstate(all="ignore"):
         mus = np.nan_to_num(mu2(fr.matrix(w)), nan=0.0)
@@ -473,17 +467,39 @@ def mimo_disk_margin(ss: StateSpaceData, omega: np.ndarray | None = None) -> tup
     return (1 / best if best > 0 else math.inf), float(best_w)
 
 
+def half_sensitivity(ss: StateSpaceData) -> StateSpaceData | None:
+    """S - I/2 of a square loop, S = (I + L)^-1, from the closed loop's own realisation (None
+    when I + D is singular: the loop is ill-posed). Not by inverting I + L point by point:
+    near an open-loop pole (an integrator, at the grid's 1e-16 rad/s) I + L is huge and
+    rank-deficient in its leading term, and its inverse rounds to a singular matrix."""
+    eye = np.eye(ss.c.shape[0])
+    try:
+        e = np.linalg.inv(eye + ss.d)
+    except np.linalg.LinAlgError:
+        return None
+    return StateSpaceData(ss.a - ss.b @ e @ ss.c, ss.b @ e, -e @ ss.c, e - 0.5 * eye, ss.dt)
+
+
 def mu2(m: np.ndarray) -> np.ndarray:
     """mu of 2x2 complex matrices (shape (..., 2, 2)) for a diagonal complex structure.
 
     mu = min_d sigma_max(D M D^-1), D = diag(d, 1). Scaling keeps |m11|, |m22|, |m12 m21| and
-    det M; sigma_max^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2 with F the squared Frobenius norm,
-    smallest when |m12| d = |m21| / d, i.e. F = |m11|^2 + |m22|^2 + 2 |m12 m21| (closed form).
+    det M; sigma_max^2 = (F + sqrt(F^2 - 4 |det|^2)) / 2 with F the squared Frobenius norm is
+    smallest when |m12| d = |m21| / d (both off-diagonal moduli sqrt|m12 m21|). sigma_max is
+    then taken as the largest eigenvalue of the scaled M^H M, (p + r)/2 + sqrt(((p - r)/2)^2 +
+    |q|^2): a sum of squares, accurate to eps. The form with F and det cancels when the two
+    singular values are close (M near I/2, the high- and low-frequency ends of a PI loop) and
+    loses half the digits there (1e-9 relative noise on a disk margin of 2: a false FAIL).
     """
-    f = (np.abs(m[..., 0, 0]) ** 2 + np.abs(m[..., 1, 1]) ** 2
-         + 2 * np.abs(m[..., 0, 1] * m[..., 1, 0]))
-    det = np.abs(m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0])
-    return np.sqrt((f + np.sqrt(np.maximum(f * f - 4 * det * det, 0.0))) / 2)
+    m11, m12, m21, m22 = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
+    off = np.sqrt(np.abs(m12) * np.abs(m21))  # both off-diagonal moduli after scaling
+    with np.errstate(invalid="ignore"):
+        u12 = np.exp(1j * np.angle(m12)) * off
+        u21 = np.exp(1j * np.angle(m21)) * off
+    a2, b2, c2 = np.abs(m11) ** 2, np.abs(m22) ** 2, off ** 2
+    half_gap = 0.5 * (a2 - b2)  # (p - r) / 2, p = |m11|^2 + c, r = c + |m22|^2
+    q = np.conj(m11) * u12 + np.conj(u21) * m22
+    return np.sqrt(0.5 * (a2 + b2) + c2 + np.sqrt(half_gap ** 2 + np.abs(q) ** 2))
 
 
 # ---- helpers ---------------------------------------------------------------------------------

@@ -9,8 +9,15 @@ import math
 
 import numpy as np
 
+from toolbox.analysis.freqresp import FrequencyResponse
 from toolbox.analysis.loops import StateSpaceData
-from toolbox.analysis.margins import frequency_grid, is_stable, mimo_disk_margin, with_delay
+from toolbox.analysis.margins import (
+    frequency_grid,
+    half_sensitivity,
+    is_stable,
+    mimo_disk_margin,
+    with_delay,
+)
 from toolbox.analysis.perturbed import CommonMargins, closed_loop_unstable, rotated_pole_gap
 from toolbox.analysis.selfcheck import (
     MAX_DELAY_SAMPLES,
@@ -21,6 +28,7 @@ from toolbox.analysis.selfcheck import (
     pade_order_for,
     phase_beyond,
     rounding_near_one,
+    shown,
 )
 from toolbox.analysis.stability import unstable_of
 
@@ -108,10 +116,26 @@ def mimo_check(ss: StateSpaceData, alpha: float, dense: np.ndarray | None = None
         items.append(CheckItem("multivariable disk margin (poles)", ok,
                                f"independent loop gains in [{g_lo:.6g}, "
                                f"{g_hi:.6g}]: {'stable' if ok else 'UNSTABLE'}"))
-    # sweep: a denser grid cannot find a larger mu (smaller margin) than the refined peak
+    # sweep: a denser grid cannot find a larger mu (smaller margin) than the refined peak,
+    # beyond the rounding both evaluations carry (``sweep_rtol``)
     grid = frequency_grid(ss, per_decade=1000) if dense is None else dense
-    swept, _ = mimo_disk_margin(ss, grid)
-    ok = alpha <= swept * (1 + 1e-9) and swept - alpha <= 1e-3 * swept
+    swept, w_swept = mimo_disk_margin(ss, grid)
+    rtol = sweep_rtol(ss, w_swept)
+    ok = alpha <= swept * (1 + rtol) and swept - alpha <= 1e-3 * swept
     items.append(CheckItem("multivariable disk margin (sweep)", ok,
-                           f"analytic {alpha:.6g}, dense sweep {swept:.6g}"))
+                           f"analytic {shown(alpha, swept)}, dense sweep {shown(swept, alpha)} "
+                           f"(tolerance {rtol:.2g} relative)"))
     return SelfCheck(tuple(items))
+
+
+def sweep_rtol(ss: StateSpaceData, omega: float) -> float:
+    """Relative difference two evaluations of the 2x2 disk margin (the refined peak, a denser
+    sweep) may show by rounding alone: twice the rounding of one value of S - I/2 by its
+    realisation's eigenvector conditioning (``FrequencyResponse.rounding``, 16 n eps cond(V)),
+    plus a discrete loop's rounding near z = 1 at the peak (``rounding_near_one``). The issue's
+    Kobuki loop read 2.6e-9 apart with a fixed 1e-9: the closed form of mu cancelled there."""
+    s_half = half_sensitivity(ss)
+    if s_half is None:
+        return 0.0
+    near_one = rounding_near_one(ss, omega) if math.isfinite(omega) else 0.0
+    return 2 * (FrequencyResponse(s_half).rounding + near_one)

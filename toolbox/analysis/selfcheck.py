@@ -103,7 +103,7 @@ def self_check(ss: StateSpaceData, m: MarginSet) -> SelfCheck:
                                "self-checked"))
         items.append(_nyquist_item(ss))
         return SelfCheck(tuple(items))
-    items.extend(_sweep_items(ss, m))
+    items.extend(sweep_items(ss, m))
     items.extend(_gain_items(ss, m))
     items.extend(_phase_items(ss, m))
     items.extend(_delay_items(ss, m))
@@ -164,7 +164,7 @@ def rounding_near_one(ss: StateSpaceData, omega: float) -> float:
     return Z_ONE_ROUNDING / (omega * ss.dt)
 
 
-def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
+def sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     w = sweep_grid(ss)
     lw = response(ss, w)
     ratio = float(w[1] / w[0])  # grid resolution (log spacing)
@@ -179,27 +179,41 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
                            f"{cross.size} sweep crossing(s), {analytic.size} analytic"
                            + (f"; missed near {', '.join(f'{x:.6g}' for x in missed)} rad/s"
                               if missed else "")))
+    rounding = FrequencyResponse(ss).rounding  # relative, from the realisation's cond(V)
     if math.isfinite(m.gain_crossover_rad_s):
         near = w[cross][np.argmin(np.abs(w[cross] / m.gain_crossover_rad_s - 1))] if cross.size \
             else math.nan
         ok = abs(near / m.gain_crossover_rad_s - 1) <= tol_w
         k = int(np.argmin(np.abs(w - m.gain_crossover_rad_s)))
         pm_sweep = float(np.remainder(np.degrees(np.angle(lw[k])), 360) - 180)
-        slope = abs(np.degrees(np.angle(lw[min(k + 1, len(w) - 1)] / lw[max(k - 1, 0)])))
-        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= slope + 1e-6 + \
-            math.degrees(rounding_near_one(ss, m.gain_crossover_rad_s))
+        # the crossover lies between the nearest point's neighbours: the phase there differs
+        # from the nearest point's by at most the larger step to a neighbour (also at a phase
+        # extremum, where the two neighbours read alike: the 35 m wheel's 176.964 deg), plus
+        # the rounding of both evaluations, relative to the realisation's conditioning
+        steps = [abs(np.degrees(np.angle(lw[j] / lw[k])))
+                 for j in (max(k - 1, 0), min(k + 1, len(w) - 1))]
+        tol_pm = max(steps) + math.degrees(2 * (rounding + rounding_near_one(
+            ss, m.gain_crossover_rad_s)))
+        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= tol_pm
         items.append(CheckItem("gain crossover (sweep)", ok,
-                               f"analytic {m.gain_crossover_rad_s:.6g} rad/s, sweep {near:.6g}"))
+                               f"analytic {shown(m.gain_crossover_rad_s, near)} rad/s, sweep "
+                               f"{shown(near, m.gain_crossover_rad_s)} (resolution "
+                               f"{tol_w:.2g} relative)"))
         items.append(CheckItem("phase margin (sweep)", ok_pm,
-                               f"analytic {m.phase_margin_deg:.6g} deg, sweep {pm_sweep:.6g}"))
+                               f"analytic {shown(m.phase_margin_deg, pm_sweep)} deg, sweep "
+                               f"{shown(pm_sweep, m.phase_margin_deg)} (tolerance "
+                               f"{tol_pm:.2g} deg)"))
     if math.isfinite(m.gain_margin):
         k = int(np.argmin(np.abs(w - m.phase_crossover_rad_s)))
         gm_sweep = 1 / abs(lw[k])
-        change = abs(math.log(abs(lw[min(k + 1, len(w) - 1)]) / abs(lw[max(k - 1, 0)])))
-        ok = abs(math.log(gm_sweep / m.gain_margin)) <= change + 1e-9 + \
-            rounding_near_one(ss, m.phase_crossover_rad_s) or m.phase_crossover_rad_s == 0
+        change = max(abs(math.log(abs(lw[j]) / abs(lw[k])))
+                     for j in (max(k - 1, 0), min(k + 1, len(w) - 1)))
+        tol_gm = change + 2 * (rounding + rounding_near_one(ss, m.phase_crossover_rad_s))
+        ok = abs(math.log(gm_sweep / m.gain_margin)) <= tol_gm or m.phase_crossover_rad_s == 0
         items.append(CheckItem("gain margin (sweep)", ok,
-                               f"analytic {m.gain_margin:.6g}, sweep {gm_sweep:.6g}"))
+                               f"analytic {shown(m.gain_margin, gm_sweep)}, sweep "
+                               f"{shown(gm_sweep, m.gain_margin)} (tolerance {tol_gm:.2g} "
+                               "relative)"))
     # extrema: the analytic value must be attained where it says, and no grid point beyond it
     mm_sweep = float(np.abs(1 + lw).min())
     d = 0.0 if ss.is_discrete else float(ss.d[0, 0])
@@ -209,17 +223,29 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     ok = m.modulus_margin <= mm_sweep * (1 + EXTREMUM_RTOL) + 1e-15 and \
         abs(at - m.modulus_margin) <= EXTREMUM_RTOL * max(m.modulus_margin, 1e-300)
     items.append(CheckItem("modulus margin (sweep)", ok,
-                           f"analytic {m.modulus_margin:.6g} (|1 + L| there {at:.6g}), sweep "
-                           f"{mm_sweep:.6g}"))
+                           f"analytic {shown(m.modulus_margin, mm_sweep)} (|1 + L| there "
+                           f"{shown(at, m.modulus_margin)}), sweep "
+                           f"{shown(mm_sweep, m.modulus_margin)}"))
     sw_disk = sweep_disk_margin(ss, w, lw)
     at = _at(ss, m.disk_frequency_rad_s, lambda v: 1 / abs(1 / (1 + v) - 0.5))
     ok = m.disk_margin <= sw_disk * (1 + EXTREMUM_RTOL) and \
         (not math.isfinite(m.disk_margin) or abs(at - m.disk_margin) <= EXTREMUM_RTOL
          * m.disk_margin)
     items.append(CheckItem("disk margin (sweep)", ok,
-                           f"analytic {m.disk_margin:.6g} (attained {at:.6g}), sweep "
-                           f"{sw_disk:.6g}"))
+                           f"analytic {shown(m.disk_margin, sw_disk)} (attained "
+                           f"{shown(at, m.disk_margin)}), sweep {shown(sw_disk, m.disk_margin)}"))
     return items
+
+
+def shown(x: float, other: float, digits: int = 6) -> str:
+    """``x`` with ``digits`` significant digits, or as many more (up to 17) as tell it from
+    ``other``: two different values are never printed as the same number."""
+    if x == other or not (math.isfinite(x) and math.isfinite(other)):
+        return f"{x:.{digits}g}"
+    for n in range(digits, 17):
+        if f"{x:.{n}g}" != f"{other:.{n}g}":
+            return f"{x:.{n}g}"
+    return f"{x:.17g}"
 
 
 def _at(ss: StateSpaceData, omega: float, fun) -> float:
@@ -539,4 +565,4 @@ def _nyquist_item(ss: StateSpaceData) -> CheckItem:
 
 
 __all__ = ["CheckItem", "SelfCheck", "closed_loop_unstable", "nyquist_count", "nyquist_verdict",
-           "self_check", "sweep_disk_margin", "sweep_grid"]
+           "self_check", "shown", "sweep_disk_margin", "sweep_grid", "sweep_items"]
