@@ -129,7 +129,9 @@ def test_a_35_m_wheel_phase_margin_at_a_phase_extremum_passes_and_a_planted_erro
     check = _sweep(ss, m)
     assert _item(check, "phase margin (sweep)").ok
     assert _item(check, "gain crossover (sweep)").ok
-    for delta in (0.01, -0.01):  # 1e-2 deg: 2000 times the neighbour step there
+    tol = _item(check, "phase margin (sweep)").tolerance
+    assert tol < 1e-4  # the neighbour step at the extremum, 8e-6 deg
+    for delta in (2 * tol, -2 * tol):
         bad = _sweep(ss, replace(m, phase_margin_deg=m.phase_margin_deg + delta))
         item = _item(bad, "phase margin (sweep)")
         assert not item.ok
@@ -157,8 +159,8 @@ SWEEP_ITEMS = ("gain crossover (sweep)", "phase margin (sweep)", "gain margin (s
 def test_random_robots_have_no_false_sweep_fail_and_planted_errors_fail():
     """Random robots (tests/random_robots.py: masses 0.1-5000 kg, frictions 1e-3-1e2, periods
     1e-4-0.05 s, both kinds, three encoders) with wheel radii from 0.01 to 50 m: every sweep
-    item of every single-loop view and the 2x2 sweep pass; the phase margin moved by 1 deg, the
-    gain margin by 5 % and the 2x2 disk margin by 3x its tolerance FAIL. 6 robots by default
+    item of every single-loop view and the 2x2 sweep pass; the phase margin, the gain margin
+    and the 2x2 disk margin moved beyond their tolerances (2x, 3x) FAIL. 6 robots by default
     (~5 s), WMR_TOLERANCE_SAMPLES for more (200 checked, 0 false FAILs)."""
     rng = np.random.default_rng(2121)
     samples = int(os.environ.get("WMR_TOLERANCE_SAMPLES", "6"))
@@ -183,12 +185,19 @@ def test_random_robots_have_no_false_sweep_fail_and_planted_errors_fail():
             for item in check.items:
                 if item.name in SWEEP_ITEMS:
                     assert item.ok, (robot.describe(), name, basis, item)
+            # planted: just beyond each tolerance (2x) FAILs
             if math.isfinite(m.phase_margin_deg):
-                bad = _sweep(ss, replace(m, phase_margin_deg=m.phase_margin_deg + 1.0))
-                assert not _item(bad, "phase margin (sweep)").ok, robot.describe()
+                tol = _item(check, "phase margin (sweep)").tolerance
+                assert tol < 5.0, (robot.describe(), name, basis)  # still a real check
+                for sign in (1, -1):
+                    bad = _sweep(ss, replace(m, phase_margin_deg=m.phase_margin_deg
+                                             + sign * (2 * tol + 1e-9)))
+                    assert not _item(bad, "phase margin (sweep)").ok, robot.describe()
                 planted += 1
             if math.isfinite(m.gain_margin) and m.phase_crossover_rad_s > 0:
-                bad = _sweep(ss, replace(m, gain_margin=m.gain_margin * 1.05))
+                tol = _item(check, "gain margin (sweep)").tolerance
+                bad = _sweep(ss, replace(m, gain_margin=m.gain_margin * math.exp(2 * tol
+                                                                                 + 1e-9)))
                 assert not _item(bad, "gain margin (sweep)").ok, robot.describe()
         if robot.kind == "diffdrive":
             for basis in ("continuous_ss", "implemented_ss"):

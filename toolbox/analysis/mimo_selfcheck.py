@@ -124,7 +124,7 @@ def mimo_check(ss: StateSpaceData, alpha: float, dense: np.ndarray | None = None
     ok = alpha <= swept * (1 + rtol) and swept - alpha <= 1e-3 * swept
     items.append(CheckItem("multivariable disk margin (sweep)", ok,
                            f"analytic {shown(alpha, swept)}, dense sweep {shown(swept, alpha)} "
-                           f"(tolerance {rtol:.2g} relative)"))
+                           f"(tolerance {rtol:.2g} relative)", rtol))
     return SelfCheck(tuple(items))
 
 

@@ -64,9 +64,13 @@ NO_CROSSING_ROTATIONS = 72
 
 @dataclass(frozen=True)
 class CheckItem:
+    """One comparison: ``tolerance`` is what the two values may differ by (in the unit the
+    detail states; NaN where the check is not a comparison of two numbers)."""
+
     name: str
     ok: bool
     detail: str
+    tolerance: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -202,7 +206,7 @@ def sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
         items.append(CheckItem("phase margin (sweep)", ok_pm,
                                f"analytic {shown(m.phase_margin_deg, pm_sweep)} deg, sweep "
                                f"{shown(pm_sweep, m.phase_margin_deg)} (tolerance "
-                               f"{tol_pm:.2g} deg)"))
+                               f"{tol_pm:.2g} deg)", tol_pm))
     if math.isfinite(m.gain_margin):
         k = int(np.argmin(np.abs(w - m.phase_crossover_rad_s)))
         gm_sweep = 1 / abs(lw[k])
@@ -213,7 +217,7 @@ def sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
         items.append(CheckItem("gain margin (sweep)", ok,
                                f"analytic {shown(m.gain_margin, gm_sweep)}, sweep "
                                f"{shown(gm_sweep, m.gain_margin)} (tolerance {tol_gm:.2g} "
-                               "relative)"))
+                               "relative)", tol_gm))
     # extrema: the analytic value must be attained where it says, and no grid point beyond it
     mm_sweep = float(np.abs(1 + lw).min())
     d = 0.0 if ss.is_discrete else float(ss.d[0, 0])
