@@ -111,3 +111,24 @@ def test_frd_of_refuses_the_2x2_loop_and_a_bad_basis():
         frd_of(loops["wheels"])
     with pytest.raises(ValueError, match="basis must be"):
         frd_of(loops["v"], "discrete")
+
+
+def test_the_readme_s_table_of_python_control_s_default_holds():
+    """The README's numbers for ``control.margin(loop.implemented)`` (python-control's default
+    method) beside the toolbox's and the recipe's: a stale table fails here."""
+    import control as ct
+
+    from toolbox.design import load_design
+
+    readme = open("README.md").read()
+    assert "control.stability_margins(frd_of(loop))" in readme
+    husky = design_loops(load_design("designs/robots/clearpath_husky.toml"))["v"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, pm_default, _, _, wgc_default, _ = ct.stability_margins(husky.implemented)
+    m = margins(husky.implemented_ss)
+    assert round(m.phase_margin_deg, 2) == 60.79 and "PM 60.79 deg" in readme
+    assert round(float(pm_default), 2) == 32.91 and "PM 32.91 deg" in readme
+    assert abs(float(wgc_default) - m.gain_crossover_rad_s) > 1  # a different crossover
+    assert _python_control(husky, "implemented")[1] == pytest.approx(m.phase_margin_deg,
+                                                                     abs=PM_DEG)
