@@ -130,5 +130,4 @@ def test_the_readme_s_table_of_python_control_s_default_holds():
     assert round(m.phase_margin_deg, 2) == 60.79 and "PM 60.79 deg" in readme
     assert round(float(pm_default), 2) == 32.91 and "PM 32.91 deg" in readme
     assert abs(float(wgc_default) - m.gain_crossover_rad_s) > 1  # a different crossover
-    assert _python_control(husky, "implemented")[1] == pytest.approx(m.phase_margin_deg,
-                                                                     abs=PM_DEG)
+    # (the recipe on this loop: test_the_recipe_gives_check_s_margins_on_every_preset)
