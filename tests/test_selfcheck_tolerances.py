@@ -32,7 +32,7 @@ from toolbox.analysis.margins import (
     mu2,
 )
 from toolbox.analysis.mimo_selfcheck import mimo_check, sweep_rtol
-from toolbox.analysis.selfcheck import SelfCheck, shown, sweep_items
+from toolbox.analysis.selfcheck import SelfCheck, self_check, shown, sweep_items
 from toolbox.controllers.pid import PIDGains
 from toolbox.model.params import DiffDriveParams
 
@@ -217,3 +217,23 @@ def test_random_robots_have_no_false_sweep_fail_and_planted_errors_fail():
                             "multivariable disk margin (sweep)")
                 assert not far.ok, robot.describe()
     assert planted >= samples
+
+
+def test_the_35_m_wheel_passes_every_self_check():
+    """The same robot's other false FAILs, from closed-loop poles: at loop gain 1e-6 the omega
+    loop's integrator pole sits 3e-16 of the fastest pole from s = 0 (within rounding: not
+    "UNSTABLE"), and a crossover at 2.5e-9 rad/s, 3e-10 of the fastest pole, is beyond what
+    the Kronecker forms resolve (the sweep still checks it)."""
+    loops = diffdrive_loops(BIG_WHEEL, BIG_WHEEL, BIG_WHEEL_GAINS, BIG_WHEEL_DT, "rk4", 7,
+                            "ideal")
+    for name in ("wheel_left", "v", "omega"):
+        for ss in (loops[name].continuous_ss, loops[name].implemented_ss):
+            m = margins(ss)
+            check = self_check(ss, m)
+            assert check.ok, (name, ss.dt, check.failures())
+    # just outside rounding a pole on the wrong side is still unstable
+    from toolbox.analysis.selfcheck import _stable_or_unresolved
+
+    assert _stable_or_unresolved(np.diag([-8.2, 1e-16]), False)  # 1.2e-17 of the fastest
+    assert not _stable_or_unresolved(np.diag([-8.2, 1e-7]), False)  # 1.2e-8 of it
+    assert not _stable_or_unresolved(np.diag([-8.2, 0.0, 1e-4]), False)

@@ -60,6 +60,9 @@ PHASE_STEPS = 6  # rotations tried between 0 and 0.99 |PM|
 # carries about this / (omega dt) of relative rounding, whichever way it is evaluated
 Z_ONE_ROUNDING = 1e-13
 NO_CROSSING_ROTATIONS = 72
+# a continuous pole this close to s = 0, relative to the fastest pole, is within the rounding
+# of the eigenvalues (sqrt(eps) for a cluster of two): neither stable nor unstable to doubles
+UNRESOLVED_POLE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -293,7 +296,8 @@ def inside_gains(g_min: float, g_max: float) -> tuple[float, float]:
 def _gain_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     if not math.isfinite(m.gain_margin):
         gains = np.geomspace(1e-6, 1e6, 13)
-        bad = [g for g in gains if not _stable(_scaled(ss, g))]
+        bad = [g for g in gains
+               if not _stable_or_unresolved(_scaled(ss, g).closed_loop_a(), ss.is_discrete)]
         return [CheckItem("gain margin (poles)", not bad,
                           "no phase crossover; loop gains 1e-6 to 1e6 "
                           + ("stable" if not bad else f"UNSTABLE at x{bad[0]:.3g}"))]
@@ -404,11 +408,16 @@ def _delay_by_rotation(ss: StateSpaceData, m: MarginSet, n_hi: int) -> CheckItem
 
 def _stable_or_unresolved(a: np.ndarray, discrete: bool) -> bool:
     """Stable, or its only poles on the boundary are within rounding of z = 1 (a discrete loop
-    slower than ``RESOLVED_OMEGA_DT`` per sample: marginal as far as doubles can tell)."""
+    slower than ``RESOLVED_OMEGA_DT`` per sample: marginal as far as doubles can tell), or of
+    s = 0 (a continuous pole within ``UNRESOLVED_POLE`` of the fastest one, a 35 m wheel's
+    integrator at loop gain 1e-6: 3e-16 of it)."""
     bad = unstable_of(a, discrete)
     if bad.size == 0:
         return True
-    return discrete and bool(np.all(np.abs(bad - 1) < RESOLVED_OMEGA_DT))
+    if discrete:
+        return bool(np.all(np.abs(bad - 1) < RESOLVED_OMEGA_DT))
+    fastest = float(np.max(np.abs(np.linalg.eigvals(a)))) if a.size else 0.0
+    return bool(np.all(np.abs(bad) <= UNRESOLVED_POLE * fastest))
 
 
 def disk_probe_gains(alpha: float) -> tuple[float, float]:
@@ -439,8 +448,15 @@ def _pole_crossing_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     def compared(gs):  # beyond +-60 dB both methods lose digits, and nothing depends on it
         return sorted(g for g in gs if GAIN_RANGE[0] <= g <= GAIN_RANGE[1])
 
-    def resolved(w: float) -> bool:
-        return not ss.is_discrete or w == 0 or abs(w) * ss.dt >= RESOLVED_OMEGA_DT
+    fastest = float(np.max(np.abs(np.linalg.eigvals(ss.a)))) if ss.a.size else 0.0
+
+    def resolved(w: float) -> bool:  # discrete: per sample; continuous: against the fastest
+        # pole, whose rounding (eps of it) blurs the Kronecker forms' slow roots alike
+        if w == 0:
+            return True
+        if ss.is_discrete:
+            return abs(w) * ss.dt >= RESOLVED_OMEGA_DT
+        return abs(w) >= RESOLVED_OMEGA_DT * fastest
 
     try:
         by_gain = boundary_crossings(ss, rotation=False)
@@ -458,7 +474,8 @@ def _pole_crossing_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     skipped = len(m.gain_crossovers) - len(analytic_w)
     if skipped:
         items[-1] = replace(items[-1], detail=items[-1].detail + f"; {skipped} crossover(s) "
-                            f"below omega dt = {RESOLVED_OMEGA_DT:g} not compared (rounding)")
+                            f"below {RESOLVED_OMEGA_DT:g} per sample (discrete) or of the "
+                            "fastest pole (continuous) not compared (rounding)")
     return items
 
 
