@@ -162,13 +162,17 @@ def sweep_grid(ss: StateSpaceData, per_decade: int = 1000) -> np.ndarray:
 
 
 def rounding_near_one(ss: StateSpaceData, omega: float) -> float:
-    """Relative rounding of L at omega [rad/s] that a discrete realisation carries (0 for a
-    continuous loop): ``Z_ONE_ROUNDING / (omega dt)``, 1e-13 at omega dt = 1, 2e-3 at a
-    crossover 4e-11 of the sampling rate, where two evaluations of L differ in the sixth
-    digit of the phase."""
-    if not ss.is_discrete or omega <= 0:
+    """Relative rounding of L at omega [rad/s] that a realisation carries far below its
+    fastest dynamics: ``Z_ONE_ROUNDING / (omega dt)`` for a discrete loop (1e-13 at omega dt
+    = 1, 2e-3 at a crossover 4e-11 of the sampling rate, where two evaluations of L differ
+    in the sixth digit of the phase), ``Z_ONE_ROUNDING rho / omega`` for a continuous one (rho
+    the fastest pole: the entries of A carry eps rho; 0 for omega at or above rho)."""
+    if omega <= 0 or not math.isfinite(omega):
         return 0.0
-    return Z_ONE_ROUNDING / (omega * ss.dt)
+    if ss.is_discrete:
+        return Z_ONE_ROUNDING / (omega * ss.dt)
+    rho = float(np.max(np.abs(np.linalg.eigvals(ss.a)))) if ss.a.size else 0.0
+    return Z_ONE_ROUNDING * rho / omega if rho > omega else 0.0
 
 
 def sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
