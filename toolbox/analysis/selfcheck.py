@@ -67,8 +67,8 @@ UNRESOLVED_POLE = 1e-8
 
 @dataclass(frozen=True)
 class CheckItem:
-    """One comparison: ``tolerance`` is what the two values may differ by (in the unit the
-    detail states; NaN where the check is not a comparison of two numbers)."""
+    """One check; ``tolerance``: what its two values may differ by (the detail's unit; NaN
+    where it compares no two numbers)."""
 
     name: str
     ok: bool
@@ -162,15 +162,23 @@ def sweep_grid(ss: StateSpaceData, per_decade: int = 1000) -> np.ndarray:
 
 
 def rounding_near_one(ss: StateSpaceData, omega: float) -> float:
-    """Relative rounding of L at omega [rad/s] that a realisation carries far below its
-    fastest dynamics: ``Z_ONE_ROUNDING / (omega dt)`` for a discrete loop (1e-13 at omega dt
-    = 1, 2e-3 at a crossover 4e-11 of the sampling rate, where two evaluations of L differ
-    in the sixth digit of the phase), ``Z_ONE_ROUNDING rho / omega`` for a continuous one (rho
-    the fastest pole: the entries of A carry eps rho; 0 for omega at or above rho)."""
+    """Relative rounding of L at omega [rad/s] that a discrete realisation carries (0 for a
+    continuous loop): ``Z_ONE_ROUNDING / (omega dt)``, 1e-13 at omega dt = 1, 2e-3 at a
+    crossover 4e-11 of the sampling rate, where two evaluations of L differ in the sixth
+    digit of the phase."""
+    if not ss.is_discrete or omega <= 0:
+        return 0.0
+    return Z_ONE_ROUNDING / (omega * ss.dt)
+
+
+def rounding_far_below(ss: StateSpaceData, omega: float) -> float:
+    """Relative distance closed-loop poles and L may put between them at a crossover omega
+    [rad/s] far below the fastest pole rho: ``rounding_near_one`` (discrete), ``Z_ONE_ROUNDING
+    rho / omega`` (continuous: eigenvalue solvers carry eps rho). Not for two values of L."""
+    if ss.is_discrete:
+        return rounding_near_one(ss, omega)
     if omega <= 0 or not math.isfinite(omega):
         return 0.0
-    if ss.is_discrete:
-        return Z_ONE_ROUNDING / (omega * ss.dt)
     rho = float(np.max(np.abs(np.linalg.eigvals(ss.a)))) if ss.a.size else 0.0
     return Z_ONE_ROUNDING * rho / omega if rho > omega else 0.0
 
@@ -253,10 +261,8 @@ def shown(x: float, other: float, digits: int = 6) -> str:
     ``other``: two different values are never printed as the same number."""
     if x == other or not (math.isfinite(x) and math.isfinite(other)):
         return f"{x:.{digits}g}"
-    for n in range(digits, 17):
-        if f"{x:.{n}g}" != f"{other:.{n}g}":
-            return f"{x:.{n}g}"
-    return f"{x:.17g}"
+    n = next((k for k in range(digits, 17) if f"{x:.{k}g}" != f"{other:.{k}g}"), 17)
+    return f"{x:.{n}g}"
 
 
 def _at(ss: StateSpaceData, omega: float, fun) -> float:
@@ -351,7 +357,7 @@ def _phase_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     gap = float(np.min(np.abs(np.abs(poles.imag) - wc) + np.abs(poles.real))) / wc \
         if poles.size else math.inf
     # the closed-loop matrix near z = 1 carries eps / (omega dt) of rounding
-    on = gap <= 1e-5 + rounding_near_one(ss, wc)
+    on = gap <= 1e-5 + rounding_far_below(ss, wc)
     return [CheckItem("phase margin (poles)", s_in and not s_out and on,
                       f"lag up to {0.99 * math.degrees(pm):.6g} deg: {_word(s_in)}, "
                       f"{math.degrees(beyond):.6g} deg: {_word(s_out)}; at the margin a pole "
@@ -401,7 +407,7 @@ def _delay_by_rotation(ss: StateSpaceData, m: MarginSet, n_hi: int) -> CheckItem
     wk, lag = m.gain_crossovers[k], math.radians(m.phase_margins_deg[k] % 360)
     s = continuous_equivalent(rotated_matrix(ss, lag), ss.dt)
     gap = float(np.min(np.abs(s - 1j * wk))) / wk if s.size else math.inf
-    ok = gap <= 1e-5 + rounding_near_one(ss, wk)
+    ok = gap <= 1e-5 + rounding_far_below(ss, wk)
     head = f"{n_hi} samples exceed {MAX_DELAY_SAMPLES} for z^-n; " \
         if n_hi > MAX_DELAY_SAMPLES else ""
     return CheckItem("delay margin (poles)", ok,
