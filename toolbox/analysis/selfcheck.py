@@ -60,13 +60,20 @@ PHASE_STEPS = 6  # rotations tried between 0 and 0.99 |PM|
 # carries about this / (omega dt) of relative rounding, whichever way it is evaluated
 Z_ONE_ROUNDING = 1e-13
 NO_CROSSING_ROTATIONS = 72
+# a continuous pole this close to s = 0, relative to the fastest pole, is within the rounding
+# of the eigenvalues (sqrt(eps) for a cluster of two): neither stable nor unstable to doubles
+UNRESOLVED_POLE = 1e-8
 
 
 @dataclass(frozen=True)
 class CheckItem:
+    """One check; ``tolerance``: what its two values may differ by (the detail's unit; NaN
+    where it compares no two numbers)."""
+
     name: str
     ok: bool
     detail: str
+    tolerance: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -103,7 +110,7 @@ def self_check(ss: StateSpaceData, m: MarginSet) -> SelfCheck:
                                "self-checked"))
         items.append(_nyquist_item(ss))
         return SelfCheck(tuple(items))
-    items.extend(_sweep_items(ss, m))
+    items.extend(sweep_items(ss, m))
     items.extend(_gain_items(ss, m))
     items.extend(_phase_items(ss, m))
     items.extend(_delay_items(ss, m))
@@ -164,7 +171,19 @@ def rounding_near_one(ss: StateSpaceData, omega: float) -> float:
     return Z_ONE_ROUNDING / (omega * ss.dt)
 
 
-def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
+def rounding_far_below(ss: StateSpaceData, omega: float) -> float:
+    """Relative distance closed-loop poles and L may put between them at a crossover omega
+    [rad/s] far below the fastest pole rho: ``rounding_near_one`` (discrete), ``Z_ONE_ROUNDING
+    rho / omega`` (continuous: eigenvalue solvers carry eps rho). Not for two values of L."""
+    if ss.is_discrete:
+        return rounding_near_one(ss, omega)
+    if omega <= 0 or not math.isfinite(omega):
+        return 0.0
+    rho = float(np.max(np.abs(np.linalg.eigvals(ss.a)))) if ss.a.size else 0.0
+    return Z_ONE_ROUNDING * rho / omega if rho > omega else 0.0
+
+
+def sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     w = sweep_grid(ss)
     lw = response(ss, w)
     ratio = float(w[1] / w[0])  # grid resolution (log spacing)
@@ -179,27 +198,41 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
                            f"{cross.size} sweep crossing(s), {analytic.size} analytic"
                            + (f"; missed near {', '.join(f'{x:.6g}' for x in missed)} rad/s"
                               if missed else "")))
+    rounding = FrequencyResponse(ss).rounding  # relative, from the realisation's cond(V)
     if math.isfinite(m.gain_crossover_rad_s):
         near = w[cross][np.argmin(np.abs(w[cross] / m.gain_crossover_rad_s - 1))] if cross.size \
             else math.nan
         ok = abs(near / m.gain_crossover_rad_s - 1) <= tol_w
         k = int(np.argmin(np.abs(w - m.gain_crossover_rad_s)))
         pm_sweep = float(np.remainder(np.degrees(np.angle(lw[k])), 360) - 180)
-        slope = abs(np.degrees(np.angle(lw[min(k + 1, len(w) - 1)] / lw[max(k - 1, 0)])))
-        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= slope + 1e-6 + \
-            math.degrees(rounding_near_one(ss, m.gain_crossover_rad_s))
+        # the crossover lies between the nearest point's neighbours: the phase there differs
+        # from the nearest point's by at most the larger step to a neighbour (also at a phase
+        # extremum, where the two neighbours read alike: the 35 m wheel's 176.964 deg), plus
+        # the rounding of both evaluations, relative to the realisation's conditioning
+        steps = [abs(np.degrees(np.angle(lw[j] / lw[k])))
+                 for j in (max(k - 1, 0), min(k + 1, len(w) - 1))]
+        tol_pm = max(steps) + math.degrees(2 * (rounding + rounding_near_one(
+            ss, m.gain_crossover_rad_s)))
+        ok_pm = abs(pm_sweep - m.phase_margin_deg) <= tol_pm
         items.append(CheckItem("gain crossover (sweep)", ok,
-                               f"analytic {m.gain_crossover_rad_s:.6g} rad/s, sweep {near:.6g}"))
+                               f"analytic {shown(m.gain_crossover_rad_s, near)} rad/s, sweep "
+                               f"{shown(near, m.gain_crossover_rad_s)} (resolution "
+                               f"{tol_w:.2g} relative)"))
         items.append(CheckItem("phase margin (sweep)", ok_pm,
-                               f"analytic {m.phase_margin_deg:.6g} deg, sweep {pm_sweep:.6g}"))
+                               f"analytic {shown(m.phase_margin_deg, pm_sweep)} deg, sweep "
+                               f"{shown(pm_sweep, m.phase_margin_deg)} (tolerance "
+                               f"{tol_pm:.2g} deg)", tol_pm))
     if math.isfinite(m.gain_margin):
         k = int(np.argmin(np.abs(w - m.phase_crossover_rad_s)))
         gm_sweep = 1 / abs(lw[k])
-        change = abs(math.log(abs(lw[min(k + 1, len(w) - 1)]) / abs(lw[max(k - 1, 0)])))
-        ok = abs(math.log(gm_sweep / m.gain_margin)) <= change + 1e-9 + \
-            rounding_near_one(ss, m.phase_crossover_rad_s) or m.phase_crossover_rad_s == 0
+        change = max(abs(math.log(abs(lw[j]) / abs(lw[k])))
+                     for j in (max(k - 1, 0), min(k + 1, len(w) - 1)))
+        tol_gm = change + 2 * (rounding + rounding_near_one(ss, m.phase_crossover_rad_s))
+        ok = abs(math.log(gm_sweep / m.gain_margin)) <= tol_gm or m.phase_crossover_rad_s == 0
         items.append(CheckItem("gain margin (sweep)", ok,
-                               f"analytic {m.gain_margin:.6g}, sweep {gm_sweep:.6g}"))
+                               f"analytic {shown(m.gain_margin, gm_sweep)}, sweep "
+                               f"{shown(gm_sweep, m.gain_margin)} (tolerance {tol_gm:.2g} "
+                               "relative)", tol_gm))
     # extrema: the analytic value must be attained where it says, and no grid point beyond it
     mm_sweep = float(np.abs(1 + lw).min())
     d = 0.0 if ss.is_discrete else float(ss.d[0, 0])
@@ -209,17 +242,27 @@ def _sweep_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     ok = m.modulus_margin <= mm_sweep * (1 + EXTREMUM_RTOL) + 1e-15 and \
         abs(at - m.modulus_margin) <= EXTREMUM_RTOL * max(m.modulus_margin, 1e-300)
     items.append(CheckItem("modulus margin (sweep)", ok,
-                           f"analytic {m.modulus_margin:.6g} (|1 + L| there {at:.6g}), sweep "
-                           f"{mm_sweep:.6g}"))
+                           f"analytic {shown(m.modulus_margin, mm_sweep)} (|1 + L| there "
+                           f"{shown(at, m.modulus_margin)}), sweep "
+                           f"{shown(mm_sweep, m.modulus_margin)}"))
     sw_disk = sweep_disk_margin(ss, w, lw)
     at = _at(ss, m.disk_frequency_rad_s, lambda v: 1 / abs(1 / (1 + v) - 0.5))
     ok = m.disk_margin <= sw_disk * (1 + EXTREMUM_RTOL) and \
         (not math.isfinite(m.disk_margin) or abs(at - m.disk_margin) <= EXTREMUM_RTOL
          * m.disk_margin)
     items.append(CheckItem("disk margin (sweep)", ok,
-                           f"analytic {m.disk_margin:.6g} (attained {at:.6g}), sweep "
-                           f"{sw_disk:.6g}"))
+                           f"analytic {shown(m.disk_margin, sw_disk)} (attained "
+                           f"{shown(at, m.disk_margin)}), sweep {shown(sw_disk, m.disk_margin)}"))
     return items
+
+
+def shown(x: float, other: float, digits: int = 6) -> str:
+    """``x`` with ``digits`` significant digits, or as many more (up to 17) as tell it from
+    ``other``: two different values are never printed as the same number."""
+    if x == other or not (math.isfinite(x) and math.isfinite(other)):
+        return f"{x:.{digits}g}"
+    n = next((k for k in range(digits, 17) if f"{x:.{k}g}" != f"{other:.{k}g}"), 17)
+    return f"{x:.{n}g}"
 
 
 def _at(ss: StateSpaceData, omega: float, fun) -> float:
@@ -263,7 +306,8 @@ def inside_gains(g_min: float, g_max: float) -> tuple[float, float]:
 def _gain_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     if not math.isfinite(m.gain_margin):
         gains = np.geomspace(1e-6, 1e6, 13)
-        bad = [g for g in gains if not _stable(_scaled(ss, g))]
+        bad = [g for g in gains
+               if not _stable_or_unresolved(_scaled(ss, g).closed_loop_a(), ss.is_discrete)]
         return [CheckItem("gain margin (poles)", not bad,
                           "no phase crossover; loop gains 1e-6 to 1e6 "
                           + ("stable" if not bad else f"UNSTABLE at x{bad[0]:.3g}"))]
@@ -313,7 +357,7 @@ def _phase_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     gap = float(np.min(np.abs(np.abs(poles.imag) - wc) + np.abs(poles.real))) / wc \
         if poles.size else math.inf
     # the closed-loop matrix near z = 1 carries eps / (omega dt) of rounding
-    on = gap <= 1e-5 + rounding_near_one(ss, wc)
+    on = gap <= 1e-5 + rounding_far_below(ss, wc)
     return [CheckItem("phase margin (poles)", s_in and not s_out and on,
                       f"lag up to {0.99 * math.degrees(pm):.6g} deg: {_word(s_in)}, "
                       f"{math.degrees(beyond):.6g} deg: {_word(s_out)}; at the margin a pole "
@@ -363,7 +407,7 @@ def _delay_by_rotation(ss: StateSpaceData, m: MarginSet, n_hi: int) -> CheckItem
     wk, lag = m.gain_crossovers[k], math.radians(m.phase_margins_deg[k] % 360)
     s = continuous_equivalent(rotated_matrix(ss, lag), ss.dt)
     gap = float(np.min(np.abs(s - 1j * wk))) / wk if s.size else math.inf
-    ok = gap <= 1e-5 + rounding_near_one(ss, wk)
+    ok = gap <= 1e-5 + rounding_far_below(ss, wk)
     head = f"{n_hi} samples exceed {MAX_DELAY_SAMPLES} for z^-n; " \
         if n_hi > MAX_DELAY_SAMPLES else ""
     return CheckItem("delay margin (poles)", ok,
@@ -374,11 +418,16 @@ def _delay_by_rotation(ss: StateSpaceData, m: MarginSet, n_hi: int) -> CheckItem
 
 def _stable_or_unresolved(a: np.ndarray, discrete: bool) -> bool:
     """Stable, or its only poles on the boundary are within rounding of z = 1 (a discrete loop
-    slower than ``RESOLVED_OMEGA_DT`` per sample: marginal as far as doubles can tell)."""
+    slower than ``RESOLVED_OMEGA_DT`` per sample: marginal as far as doubles can tell), or of
+    s = 0 (a continuous pole within ``UNRESOLVED_POLE`` of the fastest one, a 35 m wheel's
+    integrator at loop gain 1e-6: 3e-16 of it)."""
     bad = unstable_of(a, discrete)
     if bad.size == 0:
         return True
-    return discrete and bool(np.all(np.abs(bad - 1) < RESOLVED_OMEGA_DT))
+    if discrete:
+        return bool(np.all(np.abs(bad - 1) < RESOLVED_OMEGA_DT))
+    fastest = float(np.max(np.abs(np.linalg.eigvals(a)))) if a.size else 0.0
+    return bool(np.all(np.abs(bad) <= UNRESOLVED_POLE * fastest))
 
 
 def disk_probe_gains(alpha: float) -> tuple[float, float]:
@@ -409,8 +458,15 @@ def _pole_crossing_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     def compared(gs):  # beyond +-60 dB both methods lose digits, and nothing depends on it
         return sorted(g for g in gs if GAIN_RANGE[0] <= g <= GAIN_RANGE[1])
 
-    def resolved(w: float) -> bool:
-        return not ss.is_discrete or w == 0 or abs(w) * ss.dt >= RESOLVED_OMEGA_DT
+    fastest = float(np.max(np.abs(np.linalg.eigvals(ss.a)))) if ss.a.size else 0.0
+
+    def resolved(w: float) -> bool:  # discrete: per sample; continuous: against the fastest
+        # pole, whose rounding (eps of it) blurs the Kronecker forms' slow roots alike
+        if w == 0:
+            return True
+        if ss.is_discrete:
+            return abs(w) * ss.dt >= RESOLVED_OMEGA_DT
+        return abs(w) >= RESOLVED_OMEGA_DT * fastest
 
     try:
         by_gain = boundary_crossings(ss, rotation=False)
@@ -428,7 +484,8 @@ def _pole_crossing_items(ss: StateSpaceData, m: MarginSet) -> list[CheckItem]:
     skipped = len(m.gain_crossovers) - len(analytic_w)
     if skipped:
         items[-1] = replace(items[-1], detail=items[-1].detail + f"; {skipped} crossover(s) "
-                            f"below omega dt = {RESOLVED_OMEGA_DT:g} not compared (rounding)")
+                            f"below {RESOLVED_OMEGA_DT:g} per sample (discrete) or of the "
+                            "fastest pole (continuous) not compared (rounding)")
     return items
 
 
@@ -539,4 +596,4 @@ def _nyquist_item(ss: StateSpaceData) -> CheckItem:
 
 
 __all__ = ["CheckItem", "SelfCheck", "closed_loop_unstable", "nyquist_count", "nyquist_verdict",
-           "self_check", "sweep_disk_margin", "sweep_grid"]
+           "self_check", "shown", "sweep_disk_margin", "sweep_grid", "sweep_items"]
