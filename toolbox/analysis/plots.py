@@ -28,7 +28,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from toolbox.analysis.loops import Loop, StateSpaceData
-from toolbox.analysis.margins import MarginSet, _response_matrix, frequency_grid, margins
+from toolbox.analysis.margins import (
+    MarginSet,
+    _response_matrix,
+    frequency_grid,
+    margins,
+    on_axis,
+)
 from toolbox.figures import finish, legend, new_figure
 
 if TYPE_CHECKING:
@@ -39,7 +45,6 @@ if TYPE_CHECKING:
 BASES = (("continuous", "continuous_ss", "-"), ("implemented", "implemented_ss", "--"))
 VIEW_COLOURS = ("C0", "C3")  # one colour per single-loop view (the left and right wheel)
 BASIS_COLOURS = {"continuous": "C0", "implemented": "C1"}
-NYQUIST_GUARD = 1e-4  # the discrete curves stop this fraction short of pi/dt
 
 
 # ---- frequency grid (the one place; the margins module owns the grid itself) -----------------
@@ -47,7 +52,7 @@ def bode_grid(ss: StateSpaceData, m: MarginSet | None = None, top: float = 0.0
               ) -> np.ndarray:
     """Frequencies [rad/s] for a Bode or Nyquist plot of ``ss``: the margins' grid (every corner,
     decades beyond), widened to hold every crossover of ``m`` and ``top`` (e.g. the implemented
-    loop's Nyquist frequency, for the continuous curve beside it), and short of Nyquist."""
+    loop's Nyquist frequency, for the continuous curve beside it); discrete: up to pi/dt exactly."""
     w = frequency_grid(ss, per_decade=200)
     found = [top] if top > 0 else []
     if m is not None:
@@ -58,7 +63,7 @@ def bode_grid(ss: StateSpaceData, m: MarginSet | None = None, top: float = 0.0
         lo, hi = min(w[0], min(found) / 10), max(w[-1], max(found) * (1 if ss.is_discrete else 3))
         w = np.geomspace(lo, hi, max(len(w), int(200 * math.log10(hi / lo))))
     if ss.is_discrete:
-        w = w[w <= math.pi / ss.dt * (1 - NYQUIST_GUARD)]
+        w = on_axis(w, ss.dt)  # the one grid rule: up to and with z = -1
     return w
 
 
