@@ -28,6 +28,7 @@ import numpy as np
 from toolbox.mpc.fallback import PolarFallback
 from toolbox.mpc.horizon import HorizonReference
 from toolbox.mpc.ocp import Ocp
+from toolbox.mpc.restart import MERIT_MARGIN, SecondStart
 from toolbox.mpc.rti import NlpSolver, RtiSolver, SolveOutcome, make_solver
 from toolbox.mpc.settings import MpcSettings
 from toolbox.sim.closedloop import ClosedLoop, ExternalCommand
@@ -95,6 +96,12 @@ class MpcController:
         rate = settings.limits.steering_rate
         self._rate_step = rate * settings.period if self.ocp.ng else None
         self._predict = _Buffered(self.ocp.step) if settings.compute_delay else None
+        # the second start (restart.py): for the toolbox's own solvers (a test's stand-in
+        # solver answers the calls it expects, no more)
+        size = loop.robot.nominal.encoder_wheelbase if self.kind == "diffdrive" \
+            else loop.robot.nominal.wheelbase
+        self.second_start = SecondStart(self.ocp, fallback, self._limits, size) \
+            if isinstance(self.solver, RtiSolver | NlpSolver) else None
 
     @staticmethod
     def _reach(settings: MpcSettings) -> float:
@@ -198,11 +205,12 @@ class MpcController:
             ref = np.concatenate([ref[3:], ref[-3:]])
         else:
             ref = self.horizon.evaluate(obs, pose)
-        out: SolveOutcome = self.solver.solve(guess, x0, ref)
+        out, second = self.plan(guess, x0, ref)
         info: dict[str, Any] = {"solve_time_s": out.solve_time, "iterations": out.iterations,
                                 "status": out.status, "converged": out.converged,
                                 "first_input_change": out.first_input_change,
-                                "alpha": out.alpha}
+                                "alpha": out.alpha, "kkt": out.kkt,
+                                "second_start": second}
         fb_state = state.fallback_state
         shifts, polars = state.shift_count, state.polar_count
         if out.ok:
@@ -227,6 +235,38 @@ class MpcController:
                        u if state.pending is not None else None, applied)
         info["step_time_s"] = time.perf_counter() - start
         return applied, new, info
+
+    def plan(self, guess: np.ndarray, x0: np.ndarray, ref: np.ndarray
+             ) -> tuple[SolveOutcome, str | None]:
+        """One sample's solve from the warm start ``guess``, and, where the turn ahead is
+        large or the iteration did not converge, from the second starts (``restart.py``):
+        the outcome of lowest merit and which start won (None: no second start tried)."""
+        out: SolveOutcome = self.solver.solve(guess, x0, ref)
+        if self.second_start is not None and (not out.converged
+                                              or self.second_start.turn_ahead(x0, ref)):
+            return self._better_start(out, guess, x0, ref)
+        return out, None
+
+    def _better_start(self, out: SolveOutcome, guess: np.ndarray, x0: np.ndarray,
+                      ref: np.ndarray) -> tuple[SolveOutcome, str]:
+        """The plan of lowest merit of the warm start's solve ``out`` and the solves from
+        the second starts (``restart.py``), with the time and iterations of all of them;
+        which won ("kept": the warm start's)."""
+        ss = self.second_start
+        assert ss is not None
+        best, won = out, "kept"
+        best_merit = float(ss.merit(out.w, ref)[0]) if out.ok else math.inf
+        elapsed, iterations = out.solve_time, out.iterations
+        for name, w in ss.candidates(guess, x0, ref):
+            cand = self.solver.solve(w, x0, ref)
+            elapsed += cand.solve_time
+            iterations += cand.iterations
+            if not cand.ok:
+                continue
+            merit = float(ss.merit(cand.w, ref)[0])
+            if merit < best_merit - MERIT_MARGIN * abs(best_merit):
+                best, best_merit, won = cand, merit, name
+        return dataclasses.replace(best, solve_time=elapsed, iterations=iterations), won
 
     def _clip(self, u: np.ndarray, last: np.ndarray) -> np.ndarray:
         """Every command within its limits, whoever computed it (the fallbacks too)."""

@@ -60,12 +60,17 @@ class SolveOutcome:
     converged: bool = True
     first_input_change: float = float("nan")
     alpha: float = 1.0
+    kkt: float = float("nan")
 
 
-TEST_STAGES = 1  # inputs that enter the convergence test: the command
+TEST_STAGES = 1  # inputs that enter the iteration's stopping test: the command
 OUTPUTS = ("w_next", "step", "qp_cost", "lam_a", "lam_x", "total", "alpha", "descent",
-           "change", "gap")
-GAP_TOL = 1e-3  # largest shooting gap (m, rad, m/s, rad/s) of a converged plan
+           "change", "gap", "kkt", "excess")
+GAP_TOL = 1e-3  # largest shooting gap / state-bound excess (m, rad, m/s, rad/s) of a converged plan
+# a plan is converged when the QP at it (whose solution is zero exactly at a KKT point of the
+# NLP: stationarity with the QP's multipliers, primal feasibility, complementarity) moves no
+# input of any stage by more than this fraction of its range
+KKT_TOL = 0.01
 
 
 class RtiSolver:
@@ -103,8 +108,9 @@ class RtiSolver:
         self._x0 = np.zeros(ocp.nx)
         self._ref = np.zeros(NREF * (n + 1))
         self._out = [np.zeros(self.function.size1_out(i)) for i in range(len(OUTPUTS))]
-        (self._w_next, self._step, _, _, _, self._total, self._alpha, _, self._change,
-         self._gap) = self._out
+        (self._w_next, self._step, _, _, _, self._total, self._alpha, self._descent,
+         self._change,
+         self._gap, self._kkt, self._excess) = self._out
         self._buffer, self._eval = self.function.buffer()
         for i, arr in enumerate((self._w, self._x0, self._ref)):
             self._buffer.set_arg(i, memoryview(arr))
@@ -124,7 +130,7 @@ class RtiSolver:
         self._ref[:] = ref
         qp_iterations = 0
         change = math.nan
-        converged = False
+        settled = False
         for it in range(1, self.max_iterations + 1):
             try:
                 self._eval()
@@ -145,14 +151,27 @@ class RtiSolver:
             change = float(self._change[0])
             self._w[:] = self._w_next
             if change <= self.tol and self._gap[0] <= GAP_TOL:
-                converged = True
-                break
+                settled = True
+                if self._converged():
+                    break
             if time.perf_counter() - start > self.budget:
                 break
-        status = "solved" if converged else "not_converged"
+        # converged: the last QP's step is within KKT_TOL on every input of every stage (the
+        # plan it started from satisfies the NLP's KKT conditions to that tolerance, and the
+        # step taken from it is as short), the plan has no gap and keeps its state bounds, and
+        # the line search took the full step as a descent of the merit
+        kkt = float(self._kkt[0])
+        converged = settled and self._converged()
+        status = "solved" if settled else "not_converged"
         return SolveOutcome(self._w_next.copy(), True, status, it,
                             time.perf_counter() - start, qp_iterations, converged, change,
-                            float(self._alpha[0]))
+                            float(self._alpha[0]), kkt)
+
+
+    def _converged(self) -> bool:
+        """The last iteration's KKT test (see ``KKT_TOL``) and merit test."""
+        return self._kkt[0] <= KKT_TOL and self._excess[0] <= GAP_TOL \
+            and self._descent[0] == 1.0 and self._alpha[0] == 1.0
 
 
 class _LineSearchParts:
@@ -214,9 +233,16 @@ def _finish(ocp: Ocp, w, x0, ref, w_full, dw_norm, du, cost, lam_a, lam_x, ls, t
     # fraction of each input's range (computed here: numpy on the result costs more)
     du0 = du[0:TEST_STAGES * ocp.nu] if ocp.horizon >= TEST_STAGES else du
     change = ca.mmax(ca.fabs(du0) * ca.DM(_inverse_ranges(ocp)))
+    # the KKT residual, scaled: the QP's step on every input of the plan / its range
+    kkt = ca.mmax(ca.fabs(du) * ca.DM(np.tile(_inverse_ranges(ocp)[:ocp.nu], ocp.horizon)))
+    lo, hi = ocp.bounds()
+    lo[:ocp.nx], hi[:ocp.nx] = -np.inf, np.inf  # x_0 is the measurement
+    finite_lo, finite_hi = np.where(np.isfinite(lo), lo, -1e300), np.where(np.isfinite(hi), hi,
+                                                                             1e300)
+    excess = ca.mmax(ca.fmax(ca.fmax(w_next - ca.DM(finite_hi), ca.DM(finite_lo) - w_next), 0))
     return ca.Function("rti_step", [w, x0, ref],
                        [w_next, dw_norm, cost, lam_a, lam_x, ca.sum1(w_next), alpha, descent,
-                        change, gap], ["w", "x0", "ref"], list(OUTPUTS))
+                        change, gap, kkt, excess], ["w", "x0", "ref"], list(OUTPUTS))
 
 
 def _inverse_ranges(ocp: Ocp) -> np.ndarray:
