@@ -73,6 +73,7 @@ def _controller(d, p, mpc):
     design = dataclasses.replace(d, robot=Robot.ideal(p), mpc=mpc, limits=None,
                                  reference=PointReference((1.0, 0.0)))
     c = mpc_controller(design, samples=1.0)
+    c.initial_state()  # builds what the controller builds before its loop runs
     c._x, c._u = ca.SX.sym("x", c.ocp.nx), ca.SX.sym("u", c.ocp.nu)
     return c, IpoptReference(c.ocp)
 

@@ -40,6 +40,8 @@ PRIME_ITERATIONS = 30  # RTI iterations at the start state before the loop runs
 # 1.08 times a second at 1.0, 0.25 at 0.9, the same reach time)
 REACH_FRACTION = 0.9
 TWO_PI = 2 * math.pi
+STALL_ROUNDS = 4  # more solves of a sample whose iteration did not converge from any start
+FULL_SOLVE_ITERATIONS = 100  # IPOPT's cap where the real-time iteration stalls even so
 
 
 @dataclass(frozen=True)
@@ -102,6 +104,8 @@ class MpcController:
             else loop.robot.nominal.wheelbase
         self.second_start = SecondStart(self.ocp, fallback, self._limits, size) \
             if isinstance(self.solver, RtiSolver | NlpSolver) else None
+        self._start_iterations = 0  # the last sample's RTI iterations over all its starts
+        self._full: NlpSolver | None = None  # built by initial_state, outside the loop
 
     @staticmethod
     def _reach(settings: MpcSettings) -> float:
@@ -170,6 +174,8 @@ class MpcController:
         x0, pose, _ = self.measure(obs, u0)
         ref = self.horizon.evaluate(obs, pose)
         w = self.prime(x0, ref)
+        if isinstance(self.solver, RtiSolver) and self._full is None:
+            self._full = NlpSolver(self.ocp, "ipopt", FULL_SOLVE_ITERATIONS)
         return MpcState(w=w, plan=None, plan_age=0, last_u=u0,
                         fallback_state=self.fallback.initial_state(),
                         pending=u0.copy() if self._predict is not None else None)
@@ -210,7 +216,8 @@ class MpcController:
                                 "status": out.status, "converged": out.converged,
                                 "first_input_change": out.first_input_change,
                                 "alpha": out.alpha, "kkt": out.kkt,
-                                "second_start": second}
+                                "second_start": second,
+                                "all_starts_iterations": self._start_iterations}
         fb_state = state.fallback_state
         shifts, polars = state.shift_count, state.polar_count
         if out.ok:
@@ -242,16 +249,44 @@ class MpcController:
         large or the iteration did not converge, from the second starts (``restart.py``):
         the outcome of lowest merit and which start won (None: no second start tried)."""
         out: SolveOutcome = self.solver.solve(guess, x0, ref)
-        if self.second_start is not None and (not out.converged
-                                              or self.second_start.turn_ahead(x0, ref)):
-            return self._better_start(out, guess, x0, ref)
-        return out, None
+        self._start_iterations = out.iterations
+        if self.second_start is None or (out.converged
+                                         and not self.second_start.turn_ahead(x0, ref)):
+            return out, None
+        out, won = self._better_start(out, guess, x0, ref)
+        # the iteration stalls (a large-residual problem, short line-search steps): more
+        # rounds on the best plan, up to STALL_ROUNDS more solves (measured on the presets'
+        # random states: the first input off the optimum by up to its whole range otherwise)
+        rounds = 0
+        while not out.converged and out.ok and rounds < STALL_ROUNDS:
+            more = self.solver.solve(out.w, x0, ref)
+            rounds += 1
+            self._start_iterations += more.iterations
+            if not more.ok:
+                break
+            out = dataclasses.replace(more, solve_time=out.solve_time + more.solve_time)
+        if not out.converged and out.ok and self._full is not None:
+            # still stalled: converged solves (IPOPT, iterations capped) from the best plan,
+            # from rest and from the second starts, the lowest merit kept
+            ss = self.second_start
+            best = ss.merit(out.w, ref)[0]
+            elapsed = out.solve_time
+            starts = [out.w, self.ocp.initial_guess(x0)]  # and at rest, inputs zero
+            for w in starts + [w for _, w in ss.candidates(guess, x0, ref)]:
+                full = self._full.solve(w, x0, ref)
+                elapsed += full.solve_time
+                merit = ss.merit(full.w, ref)[0] if full.ok else math.inf
+                if merit <= best:
+                    out, best, won = full, merit, "full_solve"
+            out = dataclasses.replace(out, solve_time=elapsed)
+        return out, won
 
     def _better_start(self, out: SolveOutcome, guess: np.ndarray, x0: np.ndarray,
                       ref: np.ndarray) -> tuple[SolveOutcome, str]:
         """The plan of lowest merit of the warm start's solve ``out`` and the solves from
-        the second starts (``restart.py``), with the time and iterations of all of them;
-        which won ("kept": the warm start's)."""
+        the second starts (``restart.py``), with the time of all of them (its iterations are
+        its own); which won ("kept": the warm start's, "mirrored", "polar") and every start's
+        iterations together."""
         ss = self.second_start
         assert ss is not None
         best, won = out, "kept"
@@ -260,13 +295,14 @@ class MpcController:
         for name, w in ss.candidates(guess, x0, ref):
             cand = self.solver.solve(w, x0, ref)
             elapsed += cand.solve_time
-            iterations += cand.iterations
+            iterations += cand.iterations  # all starts' RTI iterations
             if not cand.ok:
                 continue
             merit = float(ss.merit(cand.w, ref)[0])
             if merit < best_merit - MERIT_MARGIN * abs(best_merit):
                 best, best_merit, won = cand, merit, name
-        return dataclasses.replace(best, solve_time=elapsed, iterations=iterations), won
+        self._start_iterations = iterations
+        return dataclasses.replace(best, solve_time=elapsed), won
 
     def _clip(self, u: np.ndarray, last: np.ndarray) -> np.ndarray:
         """Every command within its limits, whoever computed it (the fallbacks too)."""

@@ -67,10 +67,6 @@ TEST_STAGES = 1  # inputs that enter the iteration's stopping test: the command
 OUTPUTS = ("w_next", "step", "qp_cost", "lam_a", "lam_x", "total", "alpha", "descent",
            "change", "gap", "kkt", "excess")
 GAP_TOL = 1e-3  # largest shooting gap / state-bound excess (m, rad, m/s, rad/s) of a converged plan
-# a plan is converged when the QP at it (whose solution is zero exactly at a KKT point of the
-# NLP: stationarity with the QP's multipliers, primal feasibility, complementarity) moves no
-# input of any stage by more than this fraction of its range
-KKT_TOL = 0.01
 
 
 class RtiSolver:
@@ -156,10 +152,7 @@ class RtiSolver:
                     break
             if time.perf_counter() - start > self.budget:
                 break
-        # converged: the last QP's step is within KKT_TOL on every input of every stage (the
-        # plan it started from satisfies the NLP's KKT conditions to that tolerance, and the
-        # step taken from it is as short), the plan has no gap and keeps its state bounds, and
-        # the line search took the full step as a descent of the merit
+        # converged: ``_converged`` (the KKT and merit tests), not only the first input settled
         kkt = float(self._kkt[0])
         converged = settled and self._converged()
         status = "solved" if settled else "not_converged"
@@ -169,8 +162,12 @@ class RtiSolver:
 
 
     def _converged(self) -> bool:
-        """The last iteration's KKT test (see ``KKT_TOL``) and merit test."""
-        return self._kkt[0] <= KKT_TOL and self._excess[0] <= GAP_TOL \
+        """The last iteration's KKT test and merit test: the QP at the plan (whose solution
+        is zero exactly at a KKT point of the NLP: stationarity with the QP's multipliers,
+        primal feasibility, complementarity) moves no input of any stage by more than
+        ``tol`` of its range, the plan has no gap and keeps its state bounds, and the line
+        search took the full step as a descent of the merit."""
+        return self._kkt[0] <= self.tol and self._excess[0] <= GAP_TOL \
             and self._descent[0] == 1.0 and self._alpha[0] == 1.0
 
 
