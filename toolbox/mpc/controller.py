@@ -41,7 +41,7 @@ PRIME_ITERATIONS = 30  # RTI iterations at the start state before the loop runs
 REACH_FRACTION = 0.9
 TWO_PI = 2 * math.pi
 STALL_ROUNDS = 4  # more solves of a sample whose iteration did not converge from any start
-FULL_SOLVE_ITERATIONS = 100  # IPOPT's cap where the real-time iteration stalls even so
+FULL_SOLVE_ITERATIONS = 30  # IPOPT's cap where the real-time iteration stalls even so
 
 
 @dataclass(frozen=True)
@@ -257,6 +257,8 @@ class MpcController:
         # the iteration stalls (a large-residual problem, short line-search steps): more
         # rounds on the best plan, up to STALL_ROUNDS more solves (measured on the presets'
         # random states: the first input off the optimum by up to its whole range otherwise)
+        if self.settings.deadline == "enforced":
+            return out, won  # on the robot the period's budget has gone to the starts
         rounds = 0
         while not out.converged and out.ok and rounds < STALL_ROUNDS:
             more = self.solver.solve(out.w, x0, ref)
