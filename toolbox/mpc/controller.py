@@ -257,8 +257,10 @@ class MpcController:
         # the iteration stalls (a large-residual problem, short line-search steps): more
         # rounds on the best plan, up to STALL_ROUNDS more solves (measured on the presets'
         # random states: the first input off the optimum by up to its whole range otherwise)
-        if self.settings.deadline == "enforced":
-            return out, won  # on the robot the period's budget has gone to the starts
+        if self.settings.deadline == "enforced" or not self.settings.line_search:
+            # on the robot the period's budget has gone to the starts; without the line
+            # search the plain RTI asked for runs as it is (its cycling is then reported)
+            return out, won
         rounds = 0
         while not out.converged and out.ok and rounds < STALL_ROUNDS:
             more = self.solver.solve(out.w, x0, ref)
