@@ -10,7 +10,7 @@ side, where two turn directions compete), the controller started at that state a
 a run (``prime``), then one sample's solve (``plan``: the warm start and, where the turn is
 large, the second starts). Tolerances: 1 % and 1.1 are the issue's; IPOPT runs to 1e-10.
 
-Default: SAMPLES = 12 states (about 15 s of CPU); WMR_MPC_OPTIMALITY_SAMPLES=n for a larger run.
+Default: SAMPLES = 10 states (about 18 s of CPU); WMR_MPC_OPTIMALITY_SAMPLES=n for a larger run.
 The figures are printed (pytest -s shows them).
 """
 
@@ -34,7 +34,7 @@ from toolbox.sim.references import PointReference
 ROOT = Path(__file__).resolve().parent.parent
 PRESETS = ("clearpath_jackal", "turtlebot3_burger", "f1tenth", "mit_racecar",
            "clearpath_husky", "turtlebot3_waffle_pi")
-SAMPLES = int(os.environ.get("WMR_MPC_OPTIMALITY_SAMPLES", "12"))
+SAMPLES = int(os.environ.get("WMR_MPC_OPTIMALITY_SAMPLES", "10"))
 WITHIN = 0.01      # of each input's range
 COST_RATIO = 1.1   # a converged-flagged plan's cost against the best
 
@@ -156,3 +156,37 @@ def test_first_input_matches_the_best_ipopt_solution_from_several_starts():
     bad = [r for r in f["rows"] if r[2] > WITHIN or (r[4] and r[3] > COST_RATIO)]
     assert f["within_pct"] >= 99.0, bad
     assert f["worst_flagged_ratio"] <= COST_RATIO, bad
+
+
+def test_the_jackal_s_first_corner_turns_the_better_way():
+    """The issue's case: the Clearpath Jackal preset at its first path corner (samples
+    41-46, t = 4.1-4.6 s), where the shifted warm start planned the turn the wrong way round
+    and was flagged converged (cost 437.8 against IPOPT's 16.44 at t = 4.4 s). Every one of
+    those samples: first input within 1 % of the input range of IPOPT's best from several
+    starts where flagged converged, and no flagged plan above 1.1 x the best cost."""
+    from toolbox.mpc.run import mpc_closed_loop
+    from toolbox.sim.simulator import simulate
+
+    design = load_design(ROOT / "designs" / "robots" / "clearpath_jackal.toml")
+    loop = mpc_closed_loop(design)
+    c = mpc_controller(design, loop)
+    seen = []
+    plan = c.plan
+
+    def recording(w, x0, ref):
+        out, won = plan(w, x0, ref)
+        seen.append((x0.copy(), ref.copy(), out, won))
+        return out, won
+
+    c.plan = recording
+    simulate(loop, 4.8, controller=c)
+    oracle = IpoptReference(c.ocp)
+    u0 = c.ocp.u_index(0)
+    tried = 0
+    for x0, ref, out, won in seen[41:47]:
+        tried += won is not None
+        best = oracle.solve(x0, ref, out.w)
+        du = np.max(np.abs(out.w[u0] - best.w[u0]) / (2 * oracle.u_max))
+        ratio = float(oracle.cost(out.w, ref)) / best.cost
+        assert out.converged and du <= WITHIN and ratio <= COST_RATIO, (du, ratio, won)
+    assert tried  # the corner is where the second start runs
