@@ -270,13 +270,14 @@ class MpcController:
                 break
             out = dataclasses.replace(more, solve_time=out.solve_time + more.solve_time)
         if not out.converged and out.ok and self._full is not None:
-            # still stalled: converged solves (IPOPT, iterations capped) from the best plan,
-            # from rest and from the second starts, the lowest merit kept
+            # still stalled: converged solves (IPOPT, iterations capped) from the best plan
+            # and from rest, the lowest merit kept
             ss = self.second_start
             best = ss.merit(out.w, ref)[0]
             elapsed = out.solve_time
-            starts = [out.w, self.ocp.initial_guess(x0)]  # and at rest, inputs zero
-            for w in starts + [w for _, w in ss.candidates(guess, x0, ref)]:
+            # (the second starts' own IPOPT solves found no better plan on the presets'
+            # random states and doubled the time of these samples: measured)
+            for w in (out.w, self.ocp.initial_guess(x0)):  # and at rest, inputs zero
                 full = self._full.solve(w, x0, ref)
                 elapsed += full.solve_time
                 merit = ss.merit(full.w, ref)[0] if full.ok else math.inf
