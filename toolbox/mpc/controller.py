@@ -8,6 +8,13 @@ finite, the previous plan is used (its next input, shifted), and once that plan 
 polar controller over the speed PID takes over; every sample logs its solve time, iterations,
 status, whether the iterations converged, and which of the three acted.
 
+Where the turn ahead is large (a path corner, a target to the side or behind) or the
+iteration did not converge, the sample is also solved from two more starts (the mirrored turn,
+the polar rollout; ``restart.py``) and the plan of lowest merit is kept; with the line search
+on and no enforced deadline, a sample still not converged gets up to ``STALL_ROUNDS`` more
+solves and then IPOPT (``FULL_SOLVE_ITERATIONS`` at most) from its best plan and from rest.
+"converged" is the solver's KKT and merit test (``rti.RtiSolver._converged``).
+
 With ``settings.compute_delay`` the command computed from the measurement at sample j is
 applied from sample j + 1 on (a real controller needs its period to compute); the MPC then
 solves from the state predicted one period ahead under the command already on its way, and
