@@ -8,6 +8,13 @@ finite, the previous plan is used (its next input, shifted), and once that plan 
 polar controller over the speed PID takes over; every sample logs its solve time, iterations,
 status, whether the iterations converged, and which of the three acted.
 
+Where the turn ahead is large (a path corner, a target to the side or behind) or the
+iteration did not converge, the sample is also solved from two more starts (the mirrored turn,
+the polar rollout; ``restart.py``) and the plan of lowest merit is kept; with the line search
+on and no enforced deadline, a sample still not converged gets up to ``STALL_ROUNDS`` more
+solves and then IPOPT (``FULL_SOLVE_ITERATIONS`` at most) from its best plan and from rest.
+"converged" is the solver's KKT and merit test (``rti.RtiSolver._converged``).
+
 With ``settings.compute_delay`` the command computed from the measurement at sample j is
 applied from sample j + 1 on (a real controller needs its period to compute); the MPC then
 solves from the state predicted one period ahead under the command already on its way, and
@@ -28,6 +35,7 @@ import numpy as np
 from toolbox.mpc.fallback import PolarFallback
 from toolbox.mpc.horizon import HorizonReference
 from toolbox.mpc.ocp import Ocp
+from toolbox.mpc.restart import MERIT_MARGIN, SecondStart
 from toolbox.mpc.rti import NlpSolver, RtiSolver, SolveOutcome, make_solver
 from toolbox.mpc.settings import MpcSettings
 from toolbox.sim.closedloop import ClosedLoop, ExternalCommand
@@ -39,6 +47,8 @@ PRIME_ITERATIONS = 30  # RTI iterations at the start state before the loop runs
 # 1.08 times a second at 1.0, 0.25 at 0.9, the same reach time)
 REACH_FRACTION = 0.9
 TWO_PI = 2 * math.pi
+STALL_ROUNDS = 4  # more solves of a sample whose iteration did not converge from any start
+FULL_SOLVE_ITERATIONS = 30  # IPOPT's cap where the real-time iteration stalls even so
 
 
 @dataclass(frozen=True)
@@ -95,6 +105,14 @@ class MpcController:
         rate = settings.limits.steering_rate
         self._rate_step = rate * settings.period if self.ocp.ng else None
         self._predict = _Buffered(self.ocp.step) if settings.compute_delay else None
+        # the second start (restart.py): for the toolbox's own solvers (a test's stand-in
+        # solver answers the calls it expects, no more)
+        size = loop.robot.nominal.encoder_wheelbase if self.kind == "diffdrive" \
+            else loop.robot.nominal.wheelbase
+        self.second_start = SecondStart(self.ocp, fallback, self._limits, size) \
+            if isinstance(self.solver, RtiSolver | NlpSolver) else None
+        self._start_iterations = 0  # the last sample's RTI iterations over all its starts
+        self._full: NlpSolver | None = None  # built by initial_state, outside the loop
 
     @staticmethod
     def _reach(settings: MpcSettings) -> float:
@@ -163,6 +181,8 @@ class MpcController:
         x0, pose, _ = self.measure(obs, u0)
         ref = self.horizon.evaluate(obs, pose)
         w = self.prime(x0, ref)
+        if isinstance(self.solver, RtiSolver) and self._full is None:
+            self._full = NlpSolver(self.ocp, "ipopt", FULL_SOLVE_ITERATIONS)
         return MpcState(w=w, plan=None, plan_age=0, last_u=u0,
                         fallback_state=self.fallback.initial_state(),
                         pending=u0.copy() if self._predict is not None else None)
@@ -198,11 +218,13 @@ class MpcController:
             ref = np.concatenate([ref[3:], ref[-3:]])
         else:
             ref = self.horizon.evaluate(obs, pose)
-        out: SolveOutcome = self.solver.solve(guess, x0, ref)
+        out, second = self.plan(guess, x0, ref)
         info: dict[str, Any] = {"solve_time_s": out.solve_time, "iterations": out.iterations,
                                 "status": out.status, "converged": out.converged,
                                 "first_input_change": out.first_input_change,
-                                "alpha": out.alpha}
+                                "alpha": out.alpha, "kkt": out.kkt,
+                                "second_start": second,
+                                "all_starts_iterations": self._start_iterations}
         fb_state = state.fallback_state
         shifts, polars = state.shift_count, state.polar_count
         if out.ok:
@@ -227,6 +249,72 @@ class MpcController:
                        u if state.pending is not None else None, applied)
         info["step_time_s"] = time.perf_counter() - start
         return applied, new, info
+
+    def plan(self, guess: np.ndarray, x0: np.ndarray, ref: np.ndarray
+             ) -> tuple[SolveOutcome, str | None]:
+        """One sample's solve from the warm start ``guess``, and, where the turn ahead is
+        large or the iteration did not converge, from the second starts (``restart.py``):
+        the outcome of lowest merit and which start won (None: no second start tried)."""
+        out: SolveOutcome = self.solver.solve(guess, x0, ref)
+        self._start_iterations = out.iterations
+        if self.second_start is None or (out.converged
+                                         and not self.second_start.turn_ahead(x0, ref)):
+            return out, None
+        out, won = self._better_start(out, guess, x0, ref)
+        # the iteration stalls (a large-residual problem, short line-search steps): more
+        # rounds on the best plan, up to STALL_ROUNDS more solves (measured on the presets'
+        # random states: the first input off the optimum by up to its whole range otherwise)
+        if self.settings.deadline == "enforced" or not self.settings.line_search:
+            # on the robot the period's budget has gone to the starts; without the line
+            # search the plain RTI asked for runs as it is (its cycling is then reported)
+            return out, won
+        rounds = 0
+        while not out.converged and out.ok and rounds < STALL_ROUNDS:
+            more = self.solver.solve(out.w, x0, ref)
+            rounds += 1
+            self._start_iterations += more.iterations
+            if not more.ok:
+                break
+            out = dataclasses.replace(more, solve_time=out.solve_time + more.solve_time)
+        if not out.converged and out.ok and self._full is not None:
+            # still stalled: converged solves (IPOPT, iterations capped) from the best plan
+            # and from rest, the lowest merit kept
+            ss = self.second_start
+            best = ss.merit(out.w, ref)[0]
+            elapsed = out.solve_time
+            # (the second starts' own IPOPT solves found no better plan on the presets'
+            # random states and doubled the time of these samples: measured)
+            for w in (out.w, self.ocp.initial_guess(x0)):  # and at rest, inputs zero
+                full = self._full.solve(w, x0, ref)
+                elapsed += full.solve_time
+                merit = ss.merit(full.w, ref)[0] if full.ok else math.inf
+                if merit <= best:
+                    out, best, won = full, merit, "full_solve"
+            out = dataclasses.replace(out, solve_time=elapsed)
+        return out, won
+
+    def _better_start(self, out: SolveOutcome, guess: np.ndarray, x0: np.ndarray,
+                      ref: np.ndarray) -> tuple[SolveOutcome, str]:
+        """The plan of lowest merit of the warm start's solve ``out`` and the solves from
+        the second starts (``restart.py``), with the time of all of them (its iterations are
+        its own); which won ("kept": the warm start's, "mirrored", "polar") and every start's
+        iterations together."""
+        ss = self.second_start
+        assert ss is not None
+        best, won = out, "kept"
+        best_merit = float(ss.merit(out.w, ref)[0]) if out.ok else math.inf
+        elapsed, iterations = out.solve_time, out.iterations
+        for name, w in ss.candidates(guess, x0, ref):
+            cand = self.solver.solve(w, x0, ref)
+            elapsed += cand.solve_time
+            iterations += cand.iterations  # all starts' RTI iterations
+            if not cand.ok:
+                continue
+            merit = float(ss.merit(cand.w, ref)[0])
+            if merit < best_merit - MERIT_MARGIN * abs(best_merit):
+                best, best_merit, won = cand, merit, name
+        self._start_iterations = iterations
+        return dataclasses.replace(best, solve_time=elapsed), won
 
     def _clip(self, u: np.ndarray, last: np.ndarray) -> np.ndarray:
         """Every command within its limits, whoever computed it (the fallbacks too)."""
