@@ -78,8 +78,10 @@ def test_forced_non_convergence_is_detected_and_handled():
     every stage's reference (a large-residual problem), full Gauss-Newton steps cycle: the
     first input moves by 48 % of its range at every iteration for ever (detected:
     ``converged`` False, status "not_converged" after the iteration cap). The line search on
-    the rollout merit (handled) makes the same iterations converge: below the 5 % test within
-    20 iterations, and on towards 0."""
+    the rollout merit (handled) settles the first input below the 5 % test within 20
+    iterations, but the rest of the plan still moves (a QP step of about 20 % of the range at
+    a later stage): not converged by the KKT test, which the first input alone once called
+    converged (issue 21). With 40 iterations the first input goes on towards 0."""
     design = load_design(COMPARE / "turtlebot3_point.toml")
     ocp = Ocp(design.robot.nominal, design.mpc)
     x0 = np.array([0.3, 0.2, 0.5, 0.15, 1.0])
@@ -90,8 +92,8 @@ def test_forced_non_convergence_is_detected_and_handled():
     assert out.iterations == 20 and out.first_input_change > 0.4
     damped = RtiSolver(ocp, "hpipm", line_search=True, max_iterations=20, tol=0.05)
     out = damped.solve(ocp.initial_guess(x0), x0, ref)
-    assert out.ok and out.converged and out.status == "solved"
-    assert out.iterations < 20 and out.first_input_change <= 0.05
+    assert out.ok and out.status == "solved" and not out.converged and out.kkt > 0.1
+    assert out.iterations == 20 and out.first_input_change <= 0.05
     longer = RtiSolver(ocp, "hpipm", line_search=True, max_iterations=40, tol=1e-3)
     assert longer.solve(ocp.initial_guess(x0), x0, ref).first_input_change <= 1e-3
 
@@ -99,18 +101,21 @@ def test_forced_non_convergence_is_detected_and_handled():
 def test_the_controller_iterates_more_where_a_sample_does_not_converge():
     """In the closed loop the controller repeats iterations on a sample whose first input
     still moves (up to max_iterations) and logs it: the plain far-target set-up with the line
-    search on takes more than one iteration on some samples, and each log entry says whether
-    it converged."""
+    search on takes more than one iteration on some samples, a sample still stalled after its
+    iterations and the second starts gets the capped full solve, and each log entry says
+    whether it converged (the KKT test: every input's QP step within the tolerance)."""
     design = load_design(COMPARE / "turtlebot3_point.toml")
     mpc = dataclasses.replace(design.mpc, reachable_reference=False, max_iterations=4)
     design = dataclasses.replace(design, mpc=mpc,
                                  simulation=dataclasses.replace(design.simulation,
                                                                 duration=2.0))
     log = simulate_mpc(design).meta["controller_log"]
-    iters = [e["iterations"] for e in log]
-    assert max(iters) == 4 and min(iters) == 1
+    assert min(e["iterations"] for e in log if e["second_start"] != "full_solve") == 1
+    assert any(e["second_start"] == "full_solve" for e in log)
     assert {type(e["converged"]) for e in log} == {bool}
-    assert all(e["converged"] == (e["first_input_change"] <= 0.05) for e in log)
+    assert all(e["converged"] for e in log)
+    assert all(e["first_input_change"] <= 0.05 and e["kkt"] <= 0.05 for e in log
+               if e["second_start"] != "full_solve")
 
 
 # ---- metrics ---------------------------------------------------------------------------------

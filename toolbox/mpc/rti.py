@@ -167,8 +167,8 @@ class RtiSolver:
         primal feasibility, complementarity) moves no input of any stage by more than
         ``tol`` of its range, the plan has no gap and keeps its state bounds, and the line
         search took the full step as a descent of the merit."""
-        return self._kkt[0] <= self.tol and self._excess[0] <= GAP_TOL \
-            and self._descent[0] == 1.0 and self._alpha[0] == 1.0
+        return bool(self._kkt[0] <= self.tol and self._excess[0] <= GAP_TOL
+                    and self._descent[0] == 1.0 and self._alpha[0] == 1.0)
 
 
 class _LineSearchParts:
