@@ -60,7 +60,8 @@ def test_bode_marks_the_margins_check_reports(seed_designs, design, loop):
             w, phase = line.get_xdata(), line.get_ydata()
             # no vertical jump (a wrap, or the last point at Nyquist): the grid is dense
             assert np.max(np.abs(np.diff(phase))) < 20.0, line.get_label()
-            # the curves span every crossover, and the discrete ones stop short of Nyquist
+            # the curves span every crossover, and the discrete ones end exactly at Nyquist
+            # (the one grid rule, margins.on_axis: the margins' own grid ends there too)
             for la in views:
                 for basis in ("continuous", "implemented"):
                     ms = la.margin_set(basis)
@@ -68,7 +69,7 @@ def test_bode_marks_the_margins_check_reports(seed_designs, design, loop):
                         if line.get_label().startswith("continuous") or wc < math.pi / lp.dt:
                             assert w[0] < wc * 1.0001
             if line.get_label().startswith("implemented"):
-                assert w[-1] < math.pi / lp.dt
+                assert w[-1] == math.pi / lp.dt and np.all(w[:-1] < math.pi / lp.dt)
     assert text_problems(fig) == []
     fig.clear()
 
