@@ -103,11 +103,17 @@ def test_seed_encoder_loops_peaking_at_nyquist_get_the_nyquist_value(dt):
 
 def test_the_jackal_mpc_loop_peaks_at_nyquist():
     """The issue's case: the Jackal preset's MPC loop (dt = 0.1 s rounds up), 0.47443 before,
-    mu at Nyquist gives 0.47428."""
+    mu at Nyquist gives 0.47428. Without the preset's compute delay: the loop with it, now
+    broken with the controller's pending command inside, peaks at 16.5 rad/s instead."""
+    import dataclasses
+
     from toolbox.analysis.mpc_margins import mpc_loop
     from toolbox.design import load_design
 
-    ss = mpc_loop(load_design("designs/robots/clearpath_jackal.toml"))
+    design = load_design("designs/robots/clearpath_jackal.toml")
+    design = dataclasses.replace(design, compute_delay="none",
+                                 mpc=dataclasses.replace(design.mpc, compute_delay=False))
+    ss = mpc_loop(design)
     assert rounds_up(ss.dt)
     oracle = nyquist_disk_margin(ss)
     alpha, w_peak = mimo_disk_margin(ss)
