@@ -52,47 +52,42 @@ def _design(name: str, delay: bool, **mpc):
                                                        **mpc))
 
 
-def _far_robot(delay: bool):
-    """The Jackal made into a robot far from it: 6x the mass and inertia, half the wheel
-    radius, 3x the frictions, a 60 ms MPC period on a 15 ms loop."""
+def _scaled_jackal(delay: bool, *, mass: float, inertia: float, lin_friction: float,
+                   ang_friction: float, radius: float, dt: float, period: float, **mpc):
+    """The Jackal preset scaled (factors on its mass, inertia and frictions; both wheel radii
+    set to ``radius`` [m]), simulated at ``dt`` [s] with an MPC of ``period`` [s]."""
     d = load_design(ROBOTS / "clearpath_jackal.toml")
 
     def scale(p):
-        return dataclasses.replace(p, mass=6 * p.mass, inertia=6 * p.inertia,
-                                   lin_friction=3 * p.lin_friction,
-                                   ang_friction=3 * p.ang_friction,
-                                   traction_radius_left=0.049, traction_radius_right=0.049,
-                                   encoder_radius_left=0.049, encoder_radius_right=0.049)
+        return dataclasses.replace(p, mass=mass * p.mass, inertia=inertia * p.inertia,
+                                   lin_friction=lin_friction * p.lin_friction,
+                                   ang_friction=ang_friction * p.ang_friction,
+                                   traction_radius_left=radius, traction_radius_right=radius,
+                                   encoder_radius_left=radius, encoder_radius_right=radius)
 
     robot = dataclasses.replace(d.robot, nominal=scale(d.robot.nominal),
                                 true=scale(d.robot.true))
-    sim = dataclasses.replace(d.simulation, dt=0.015)
-    return dataclasses.replace(d, robot=robot, simulation=sim,
+    return dataclasses.replace(d, robot=robot,
+                               simulation=dataclasses.replace(d.simulation, dt=dt),
                                compute_delay="period" if delay else "none",
-                               mpc=dataclasses.replace(d.mpc, period=0.06, compute_delay=delay,
-                                                       jit=False))
+                               mpc=dataclasses.replace(d.mpc, period=period, compute_delay=delay,
+                                                       jit=False, **mpc))
+
+
+def _far_robot(delay: bool):
+    """The Jackal made into a robot far from it: 6x the mass and inertia, half the wheel
+    radius, 3x the frictions, a 60 ms MPC period on a 15 ms loop."""
+    return _scaled_jackal(delay, mass=6, inertia=6, lin_friction=3, ang_friction=3,
+                          radius=0.049, dt=0.015, period=0.06)
 
 
 def _small_robot(delay: bool):
     """The Jackal made small: a tenth of the mass, 5 % of the inertia, a fifth and a tenth of
     the frictions, 25 mm wheels, 0.3 N m, a 30 ms MPC period on a 10 ms loop."""
-    d = load_design(ROBOTS / "clearpath_jackal.toml")
-
-    def scale(p):
-        return dataclasses.replace(p, mass=0.1 * p.mass, inertia=0.05 * p.inertia,
-                                   lin_friction=0.2 * p.lin_friction,
-                                   ang_friction=0.1 * p.ang_friction,
-                                   traction_radius_left=0.025, traction_radius_right=0.025,
-                                   encoder_radius_left=0.025, encoder_radius_right=0.025)
-
-    robot = dataclasses.replace(d.robot, nominal=scale(d.robot.nominal),
-                                true=scale(d.robot.true))
-    lim = dataclasses.replace(d.mpc.limits, torque=0.3)
-    return dataclasses.replace(d, robot=robot,
-                               simulation=dataclasses.replace(d.simulation, dt=0.01),
-                               compute_delay="period" if delay else "none",
-                               mpc=dataclasses.replace(d.mpc, period=0.03, compute_delay=delay,
-                                                       jit=False, limits=lim))
+    lim = load_design(ROBOTS / "clearpath_jackal.toml").mpc.limits
+    return _scaled_jackal(delay, mass=0.1, inertia=0.05, lin_friction=0.2, ang_friction=0.1,
+                          radius=0.025, dt=0.01, period=0.03,
+                          limits=dataclasses.replace(lim, torque=0.3))
 
 
 CASES = [("clearpath_jackal", False), ("clearpath_jackal", True),

@@ -193,7 +193,7 @@ def parse_design(doc: dict, where: str, path: Path, text: str = "") -> Design:
     )
     check_rules(design)
     return replace(design, warnings=tuple(dict.fromkeys([*top.notes,
-                                                         *design_warnings(design)])))
+                                                         *design_warnings(design, doc)])))
 
 
 def _refuse_other_kind(t: Table, kind: str) -> None:

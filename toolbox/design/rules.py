@@ -245,16 +245,6 @@ RADIUS_TOO_SMALL = 1 / 500
 REACH_MARGIN = 1.1
 
 
-def _given(design: Design) -> dict:
-    """The design file as written (which keys it gives), {} without its text."""
-    import tomllib
-
-    try:
-        return tomllib.loads(design.source) if design.source else {}
-    except tomllib.TOMLDecodeError:  # the loader read it already; kept as a guard
-        return {}
-
-
 def _has(doc: dict, dotted: str) -> bool:
     node: Any = doc
     for part in dotted.split("."):
@@ -346,10 +336,10 @@ def reach_warnings(design: Design, doc: dict) -> list[str]:
     return out
 
 
-def design_warnings(design: Design) -> list[str]:
+def design_warnings(design: Design, doc: dict) -> list[str]:
     """One-line notes on a valid design (the loader adds them to ``Design.warnings``): a coarse
-    encoder, a wheel radius far from the body size, a speed or yaw-rate limit beyond reach."""
-    doc = _given(design)
+    encoder, a wheel radius far from the body size, a speed or yaw-rate limit beyond reach.
+    ``doc``: the file as ``tomllib`` read it (which keys it gives)."""
     # a radius slip makes the reach wrong too: its one warning says what to fix
     out = radius_warnings(design, doc) or reach_warnings(design, doc)
     if design.kind == "diffdrive" and design.encoder != "ideal":
